@@ -1,0 +1,1 @@
+"""HTTP layer: the only package that imports FastAPI/Starlette."""

@@ -1,0 +1,136 @@
+"""RFC 9457 problem details: the one place where errors become HTTP responses.
+
+Each domain-error family maps to one status; validation errors to 422; Starlette's HTTP errors
+(unknown route, wrong method, body too large) keep their status. Anything else is a bug: it is
+logged with its traceback and answered with a plain 500 problem that does not leak internals.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from app import errors
+from app.observability import request_id_var
+
+logger = logging.getLogger("app.api")
+
+PROBLEM_MEDIA_TYPE = "application/problem+json"
+PROBLEM_TYPE_BASE = "https://vlp.dev/problems/"
+
+STATUS_BY_ERROR: tuple[tuple[type[errors.VlpError], int], ...] = (
+    (errors.NotFound, 404),
+    (errors.Conflict, 409),
+    (errors.PreconditionFailed, 412),
+    (errors.PreconditionRequired, 428),
+    (errors.InvalidInput, 422),
+    (errors.PayloadTooLarge, 413),
+    (errors.UnsupportedMediaType, 415),
+    (errors.Unauthenticated, 401),
+    (errors.Forbidden, 403),
+)
+
+
+def problem_response(
+    status: int,
+    *,
+    code: str,
+    title: str,
+    detail: str,
+    instance: str | None = None,
+    headers: dict[str, str] | None = None,
+    **extra: Any,
+) -> JSONResponse:
+    body: dict[str, Any] = {
+        "type": PROBLEM_TYPE_BASE + code,
+        "title": title,
+        "status": status,
+        "detail": detail,
+    }
+    if instance:
+        body["instance"] = instance
+    request_id = request_id_var.get()
+    if request_id:
+        body["request_id"] = request_id
+    body.update({k: v for k, v in extra.items() if v is not None})
+    return JSONResponse(jsonable_encoder(body), status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers)
+
+
+def status_for(error: errors.VlpError) -> int:
+    for error_type, status in STATUS_BY_ERROR:
+        if isinstance(error, error_type):
+            return status
+    return 400
+
+
+async def _vlp_error(request: Request, error: Exception) -> JSONResponse:
+    assert isinstance(error, errors.VlpError)
+    status = status_for(error)
+    headers = {"WWW-Authenticate": 'ApiKey header="X-API-Key"'} if status == 401 else None
+    return problem_response(
+        status,
+        code=error.code,
+        title=error.title,
+        detail=error.detail,
+        instance=request.url.path,
+        headers=headers,
+        **error.extra,
+    )
+
+
+async def _validation_error(request: Request, error: Exception) -> JSONResponse:
+    assert isinstance(error, RequestValidationError)
+    items = []
+    for item in error.errors():
+        location = [str(part) for part in item.get("loc", ())]
+        items.append({"location": location, "message": item.get("msg", ""), "type": item.get("type", "")})
+    summary = "; ".join(f"{'.'.join(i['location'])}: {i['message']}" for i in items[:5])
+    return problem_response(
+        422,
+        code="validation-error",
+        title="Request failed validation",
+        detail=summary or "the request is not valid",
+        instance=request.url.path,
+        errors=items,
+    )
+
+
+async def _http_error(request: Request, error: Exception) -> JSONResponse:
+    assert isinstance(error, StarletteHTTPException)
+    from http import HTTPStatus
+
+    phrase = HTTPStatus(error.status_code).phrase
+    detail = error.detail if isinstance(error.detail, str) else phrase
+    code = phrase.lower().replace(" ", "-")
+    return problem_response(
+        error.status_code,
+        code=code,
+        title=phrase,
+        detail=detail,
+        instance=request.url.path,
+        headers=getattr(error, "headers", None),
+    )
+
+
+async def _unexpected_error(request: Request, error: Exception) -> JSONResponse:
+    logger.error("unhandled error on %s %s", request.method, request.url.path, exc_info=error)
+    return problem_response(
+        500,
+        code="internal-error",
+        title="Internal server error",
+        detail="the server failed to handle this request; the error was logged with the request id",
+        instance=request.url.path,
+    )
+
+
+def install_problem_handlers(app: FastAPI) -> None:
+    app.add_exception_handler(errors.VlpError, _vlp_error)
+    app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(Exception, _unexpected_error)

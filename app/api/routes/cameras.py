@@ -1,0 +1,87 @@
+"""Camera profiles and stereo rigs."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Response, status
+
+from app.api.deps import AdminKey, SessionDep, ViewerKey
+from app.api.schemas.cameras import (
+    CameraProfileCreate,
+    CameraProfileRead,
+    CameraProfileUpdate,
+    StereoRigCreate,
+    StereoRigRead,
+    StereoRigUpdate,
+)
+from app.api.schemas.common import Page
+from app.services import cameras as camera_service
+
+profiles = APIRouter(prefix="/camera-profiles", tags=["camera profiles"])
+rigs = APIRouter(prefix="/stereo-rigs", tags=["stereo rigs"])
+
+Limit = Annotated[int, Query(ge=1, le=500)]
+Offset = Annotated[int, Query(ge=0)]
+
+
+@profiles.get("", response_model=Page[CameraProfileRead], summary="List camera profiles")
+def list_profiles(session: SessionDep, _key: ViewerKey, limit: Limit = 100, offset: Offset = 0) -> Page[CameraProfileRead]:
+    rows, total = camera_service.list_camera_profiles(session, limit=limit, offset=offset)
+    return Page[CameraProfileRead](
+        items=[CameraProfileRead.model_validate(r) for r in rows], total=total, limit=limit, offset=offset
+    )
+
+
+@profiles.post("", response_model=CameraProfileRead, status_code=status.HTTP_201_CREATED, summary="Add a camera profile")
+def create_profile(body: CameraProfileCreate, session: SessionDep, _key: AdminKey) -> CameraProfileRead:
+    return CameraProfileRead.model_validate(camera_service.create_camera_profile(session, body.model_dump()))
+
+
+@profiles.get("/{profile_id}", response_model=CameraProfileRead, summary="Read a camera profile")
+def get_profile(profile_id: int, session: SessionDep, _key: ViewerKey) -> CameraProfileRead:
+    return CameraProfileRead.model_validate(camera_service.get_camera_profile(session, profile_id))
+
+
+@profiles.patch("/{profile_id}", response_model=CameraProfileRead, summary="Change a camera profile")
+def update_profile(
+    profile_id: int, body: CameraProfileUpdate, session: SessionDep, _key: AdminKey
+) -> CameraProfileRead:
+    changed = camera_service.update_camera_profile(session, profile_id, body.model_dump(exclude_unset=True))
+    return CameraProfileRead.model_validate(changed)
+
+
+@profiles.delete("/{profile_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Delete a camera profile")
+def delete_profile(profile_id: int, session: SessionDep, _key: AdminKey) -> Response:
+    camera_service.delete_camera_profile(session, profile_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@rigs.get("", response_model=Page[StereoRigRead], summary="List stereo rigs")
+def list_rigs(session: SessionDep, _key: ViewerKey, limit: Limit = 100, offset: Offset = 0) -> Page[StereoRigRead]:
+    rows, total = camera_service.list_stereo_rigs(session, limit=limit, offset=offset)
+    return Page[StereoRigRead](
+        items=[StereoRigRead.model_validate(r) for r in rows], total=total, limit=limit, offset=offset
+    )
+
+
+@rigs.post("", response_model=StereoRigRead, status_code=status.HTTP_201_CREATED, summary="Add a stereo rig")
+def create_rig(body: StereoRigCreate, session: SessionDep, _key: AdminKey) -> StereoRigRead:
+    return StereoRigRead.model_validate(camera_service.create_stereo_rig(session, body.model_dump()))
+
+
+@rigs.get("/{rig_id}", response_model=StereoRigRead, summary="Read a stereo rig")
+def get_rig(rig_id: int, session: SessionDep, _key: ViewerKey) -> StereoRigRead:
+    return StereoRigRead.model_validate(camera_service.get_stereo_rig(session, rig_id))
+
+
+@rigs.patch("/{rig_id}", response_model=StereoRigRead, summary="Change a stereo rig")
+def update_rig(rig_id: int, body: StereoRigUpdate, session: SessionDep, _key: AdminKey) -> StereoRigRead:
+    changed = camera_service.update_stereo_rig(session, rig_id, body.model_dump(exclude_unset=True))
+    return StereoRigRead.model_validate(changed)
+
+
+@rigs.delete("/{rig_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Delete a stereo rig")
+def delete_rig(rig_id: int, session: SessionDep, _key: AdminKey) -> Response:
+    camera_service.delete_stereo_rig(session, rig_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

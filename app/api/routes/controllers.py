@@ -1,0 +1,53 @@
+"""Transmitter controllers."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Response, status
+
+from app.api.deps import AdminKey, SessionDep
+from app.api.schemas.common import Page
+from app.api.schemas.controllers import ControllerCreate, ControllerRead, ControllerUpdate
+from app.services import controllers as controller_service
+
+router = APIRouter(prefix="/controllers", tags=["controllers"])
+
+
+@router.get("", response_model=Page[ControllerRead], summary="List controllers (admin)")
+def list_controllers(
+    session: SessionDep,
+    _key: AdminKey,
+    limit: Annotated[int, Query(ge=1, le=500)] = 100,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> Page[ControllerRead]:
+    rows, total = controller_service.list_controllers(session, limit=limit, offset=offset)
+    return Page[ControllerRead](
+        items=[ControllerRead.model_validate(r) for r in rows], total=total, limit=limit, offset=offset
+    )
+
+
+@router.post("", response_model=ControllerRead, status_code=status.HTTP_201_CREATED, summary="Register a controller")
+def create_controller(body: ControllerCreate, session: SessionDep, _key: AdminKey) -> ControllerRead:
+    return ControllerRead.model_validate(controller_service.create_controller(session, body.model_dump()))
+
+
+@router.get("/{controller_id}", response_model=ControllerRead, summary="Read a controller")
+def get_controller(controller_id: int, session: SessionDep, _key: AdminKey) -> ControllerRead:
+    return ControllerRead.model_validate(controller_service.get_controller(session, controller_id))
+
+
+@router.patch("/{controller_id}", response_model=ControllerRead, summary="Change a controller")
+def update_controller(
+    controller_id: int, body: ControllerUpdate, session: SessionDep, _key: AdminKey
+) -> ControllerRead:
+    changed = controller_service.update_controller(session, controller_id, body.model_dump(exclude_unset=True))
+    return ControllerRead.model_validate(changed)
+
+
+@router.delete(
+    "/{controller_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Remove a controller no LED uses"
+)
+def delete_controller(controller_id: int, session: SessionDep, _key: AdminKey) -> Response:
+    controller_service.delete_controller(session, controller_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

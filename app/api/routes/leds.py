@@ -1,0 +1,166 @@
+"""A venue's LED map: one LED at a time, or the whole map (JSON or CSV) with ETag / If-Match."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Header, Query, Request, Response, status
+from fastapi.concurrency import run_in_threadpool
+from fastapi.exceptions import RequestValidationError
+from pydantic import TypeAdapter, ValidationError
+
+from app.api.deps import AdminKey, IfMatchDep, SessionDep, ViewerKey, map_etag
+from app.api.schemas.leds import LedCreate, LedMapPut, LedMapRead, LedRead, LedUpdate
+from app.errors import InvalidInput, UnsupportedMediaType
+from app.services import leds as led_service
+from app.services.led_csv import leds_to_csv, parse_led_csv
+
+router = APIRouter(prefix="/venues/{venue_id}/leds", tags=["leds"])
+
+_LED_MAP_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "application/json": {"schema": {"$ref": "#/components/schemas/LedMapPut"}},
+            "text/csv": {
+                "schema": {"type": "string"},
+                "example": "label,x_m,y_m,z_m,diameter_m,beacon_scheme,beacon_value\nLED 1,0.465,0.578,2.65,0.2,manchester,1\n",
+            },
+        },
+    }
+}
+
+
+def _map_read(venue_id: int, map_version: int, leds: list[Any]) -> LedMapRead:
+    return LedMapRead(
+        venue_id=venue_id, map_version=map_version, leds=[LedRead.model_validate(led) for led in leds]
+    )
+
+
+@router.get(
+    "",
+    response_model=LedMapRead,
+    summary="Read (export) the LED map",
+    responses={200: {"content": {"text/csv": {}}}, 304: {"description": "Not modified (If-None-Match)"}},
+)
+def get_led_map(
+    venue_id: int,
+    session: SessionDep,
+    _key: ViewerKey,
+    format: Annotated[Literal["json", "csv"], Query(description="Export format.")] = "json",
+    if_none_match: Annotated[str | None, Header()] = None,
+) -> Response:
+    venue, leds = led_service.get_led_map(session, venue_id)
+    etag = map_etag(venue.map_version)
+    if if_none_match is not None and etag in [tag.strip().removeprefix("W/") for tag in if_none_match.split(",")]:
+        return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers={"ETag": etag})
+    if format == "csv":
+        return Response(
+            leds_to_csv(leds),
+            media_type="text/csv; charset=utf-8",
+            headers={
+                "ETag": etag,
+                "Content-Disposition": f'attachment; filename="venue-{venue_id}-leds-v{venue.map_version}.csv"',
+            },
+        )
+    body = _map_read(venue_id, venue.map_version, leds)
+    return Response(body.model_dump_json(), media_type="application/json", headers={"ETag": etag})
+
+
+@router.put(
+    "",
+    response_model=LedMapRead,
+    summary="Replace (import) the whole LED map atomically — JSON or CSV; needs If-Match",
+    openapi_extra=_LED_MAP_BODY,
+    responses={412: {"description": "Stale If-Match"}, 428: {"description": "If-Match missing"}},
+)
+async def replace_led_map(
+    venue_id: int,
+    request: Request,
+    response: Response,
+    session: SessionDep,
+    _key: AdminKey,
+    if_match: IfMatchDep,
+) -> LedMapRead:
+    raw = await request.body()
+    content_type = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
+    leds = await run_in_threadpool(_parse_led_map_body, raw, content_type, session, venue_id)
+    venue, stored = await run_in_threadpool(led_service.replace_led_map, session, venue_id, leds, if_match)
+    response.headers["ETag"] = map_etag(venue.map_version)
+    return _map_read(venue_id, venue.map_version, stored)
+
+
+def _parse_led_map_body(raw: bytes, content_type: str, session: Any, venue_id: int) -> list[dict[str, Any]]:
+    if content_type in ("application/json", "application/merge-patch+json") or content_type.endswith("+json"):
+        try:
+            data = json.loads(raw)
+        except (UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise InvalidInput(f"the body is not valid JSON: {error}") from error
+        if isinstance(data, list):  # a bare list of LEDs is accepted too
+            data = {"leds": data}
+        try:
+            parsed = LedMapPut.model_validate(data)
+        except ValidationError as error:
+            raise RequestValidationError([{**e, "loc": ("body", *e["loc"])} for e in error.errors()]) from error
+        return [led.model_dump() for led in parsed.leds]
+    if content_type in ("text/csv", "application/csv", "text/plain"):
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as error:
+            raise InvalidInput(f"the CSV is not UTF-8 text (byte {error.start})") from error
+        from app.services.venues import get_venue
+
+        default_scheme = get_venue(session, venue_id).default_beacon_scheme
+        rows = parse_led_csv(text, default_scheme=default_scheme)
+        adapter = TypeAdapter(LedCreate)
+        leds, errors = [], []
+        for line, fields in rows:
+            try:
+                leds.append(adapter.validate_python(fields).model_dump())
+            except ValidationError as error:
+                for item in error.errors():
+                    column = ".".join(str(p) for p in item["loc"]) or "row"
+                    errors.append({"line": line, "column": column, "message": item["msg"]})
+        if errors:
+            summary = "; ".join(f"line {e['line']}, {e['column']}: {e['message']}" for e in errors[:5])
+            raise InvalidInput(f"{len(errors)} error(s) in the CSV: {summary}", errors=errors)
+        return leds
+    raise UnsupportedMediaType(f"send the LED map as application/json or text/csv, not {content_type!r}")
+
+
+@router.post(
+    "", response_model=LedRead, status_code=status.HTTP_201_CREATED, summary="Add one LED (If-Match optional)"
+)
+def create_led(
+    venue_id: int, body: LedCreate, response: Response, session: SessionDep, _key: AdminKey, if_match: IfMatchDep
+) -> LedRead:
+    led = led_service.create_led(session, venue_id, body.model_dump(), if_match)
+    response.headers["ETag"] = map_etag(led.venue.map_version)
+    return LedRead.model_validate(led)
+
+
+@router.get("/{led_id}", response_model=LedRead, summary="Read one LED")
+def get_led(venue_id: int, led_id: int, session: SessionDep, _key: ViewerKey) -> LedRead:
+    return LedRead.model_validate(led_service.get_led(session, venue_id, led_id))
+
+
+@router.patch("/{led_id}", response_model=LedRead, summary="Change one LED (If-Match optional)")
+def update_led(
+    venue_id: int,
+    led_id: int,
+    body: LedUpdate,
+    response: Response,
+    session: SessionDep,
+    _key: AdminKey,
+    if_match: IfMatchDep,
+) -> LedRead:
+    led = led_service.update_led(session, venue_id, led_id, body.model_dump(exclude_unset=True), if_match)
+    response.headers["ETag"] = map_etag(led.venue.map_version)
+    return LedRead.model_validate(led)
+
+
+@router.delete("/{led_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Remove one LED (If-Match optional)")
+def delete_led(venue_id: int, led_id: int, session: SessionDep, _key: AdminKey, if_match: IfMatchDep) -> Response:
+    led_service.delete_led(session, venue_id, led_id, if_match)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

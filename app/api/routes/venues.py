@@ -1,0 +1,50 @@
+"""Venues."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, status
+
+from app.api.deps import AdminKey, SessionDep, ViewerKey
+from app.api.schemas.common import Page
+from app.api.schemas.venues import VenueCreate, VenueRead, VenueUpdate
+from app.services import venues as venue_service
+
+router = APIRouter(prefix="/venues", tags=["venues"])
+
+
+@router.get("", response_model=Page[VenueRead], summary="List venues")
+def list_venues(
+    session: SessionDep,
+    _key: ViewerKey,
+    limit: Annotated[int, Query(ge=1, le=500)] = 100,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> Page[VenueRead]:
+    rows, total = venue_service.list_venues(session, limit=limit, offset=offset)
+    return Page[VenueRead](
+        items=[VenueRead.model_validate(v) for v in rows], total=total, limit=limit, offset=offset
+    )
+
+
+@router.post("", response_model=VenueRead, status_code=status.HTTP_201_CREATED, summary="Create a venue")
+def create_venue(body: VenueCreate, session: SessionDep, _key: AdminKey) -> VenueRead:
+    return VenueRead.model_validate(venue_service.create_venue(session, body.model_dump()))
+
+
+@router.get("/{venue_id}", response_model=VenueRead, summary="Read a venue")
+def get_venue(venue_id: int, session: SessionDep, _key: ViewerKey) -> VenueRead:
+    return VenueRead.model_validate(venue_service.get_venue(session, venue_id))
+
+
+@router.patch("/{venue_id}", response_model=VenueRead, summary="Change a venue")
+def update_venue(venue_id: int, body: VenueUpdate, session: SessionDep, _key: AdminKey) -> VenueRead:
+    changes = body.model_dump(exclude_unset=True)
+    return VenueRead.model_validate(venue_service.update_venue(session, venue_id, changes))
+
+
+@router.delete(
+    "/{venue_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Delete a venue with its LEDs and paths"
+)
+def delete_venue(venue_id: int, session: SessionDep, _key: AdminKey) -> None:
+    venue_service.delete_venue(session, venue_id)

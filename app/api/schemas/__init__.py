@@ -1,0 +1,1 @@
+"""Pydantic request/response models, one module per feature, named <Entity>Create/Update/Read."""

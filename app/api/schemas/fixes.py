@@ -1,0 +1,82 @@
+"""The one fix schema every modality (camera, stereo, photodiode) fills.
+
+Conventions (also in the README):
+
+* position in the venue frame: right-handed, metres, z up, floor at z = 0;
+* ``heading_deg``: where the device's forward axis points, clockwise from the venue's +y axis
+  seen from above, in [0, 360). For a phone "forward" is its top edge (Android +y); for a robot,
+  its body +x. A venue whose +y is magnetic north (``y_axis_azimuth_deg`` = 0) thus reports
+  compass headings;
+* a no-fix is a fix with ``position = null`` and ``no_fix_reason`` set, returned with 200.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Literal
+
+from pydantic import BaseModel, Field
+
+Modality = Literal["camera", "stereo", "pd"]
+
+
+class Position(BaseModel):
+    x_m: float
+    y_m: float
+    z_m: float
+
+
+class Uncertainty(BaseModel):
+    covariance_m2: list[list[float]] | None = Field(
+        None, description="3x3 covariance of (x, y, z) in the venue frame (m²)."
+    )
+    accuracy_m: float | None = Field(
+        None, description="Radius (m) of the horizontal circle holding the true position with 95 % probability."
+    )
+    heading_sigma_deg: float | None = None
+    crlb_m: float | None = Field(None, description="Cramér–Rao lower bound on the 3-D RMS error (m), if known.")
+
+
+class BeaconRef(BaseModel):
+    scheme: str
+    value: int
+
+
+class ObservedLed(BaseModel):
+    """One LED as the receiver saw it, and whether the solver used it."""
+
+    led_id: int | None = Field(None, description="The LED map entry it matched; null when undecoded.")
+    beacon: BeaconRef | None = None
+    confidence: float | None = Field(None, ge=0, le=1)
+    used: bool
+    rejected_reason: str | None = None
+    # camera / stereo observations
+    pixel_u_px: float | None = Field(None, description="Image column of the LED centre.")
+    pixel_v_px: float | None = Field(None, description="Image row of the LED centre.")
+    diameter_px: float | None = None
+    right_pixel_u_px: float | None = None
+    right_pixel_v_px: float | None = None
+    # photodiode observations
+    power: float | None = Field(None, description="Received power (W, or the LED's calibrated unit).")
+    power_sigma: float | None = None
+    snr_db: float | None = None
+    residual: float | None = Field(None, description="Model misfit of this LED in the final solution.")
+
+
+class FixRead(BaseModel):
+    """A position fix, or a reported no-fix, from any modality."""
+
+    venue_id: int
+    map_version: int
+    modality: Modality
+    method: str = Field(description="Solver used, e.g. 'pose', 'dual', 'lsq', 'immune'.")
+    decoder: str | None = Field(None, description="Beacon decoder used (camera modalities).")
+    device_id: str | None = None
+    position: Position | None
+    heading_deg: float | None = Field(None, ge=0, lt=360)
+    uncertainty: Uncertainty | None = None
+    residual: float | None = Field(None, description="Solver misfit (unit depends on method; see method docs).")
+    leds: list[ObservedLed] = Field(default_factory=list)
+    no_fix_reason: str | None = None
+    timings_ms: dict[str, float] = Field(default_factory=dict)
+    timestamp: datetime = Field(description="Measurement time if the client sent one, else server receive time.")

@@ -1,0 +1,185 @@
+"""The ``vlp`` command: serve, migrate, manage keys, write the OpenAPI file, load demo venues."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from app.config import Settings
+
+app = typer.Typer(help="Indoor visible-light positioning service.", no_args_is_help=True, add_completion=False)
+db_app = typer.Typer(help="Database migrations (Alembic).", no_args_is_help=True)
+keys_app = typer.Typer(help="API keys.", no_args_is_help=True)
+app.add_typer(db_app, name="db")
+app.add_typer(keys_app, name="keys")
+
+DEFAULT_OPENAPI_PATH = Path(__file__).resolve().parents[1] / "openapi" / "openapi.json"
+
+
+def _settings(database_url: str | None = None) -> Settings:
+    return Settings(database_url=database_url) if database_url else Settings()
+
+
+def _engine(settings: Settings):  # type: ignore[no-untyped-def]
+    from app.persistence.session import make_engine
+
+    return make_engine(settings.database_url)
+
+
+DatabaseOption = Annotated[
+    str | None, typer.Option("--database-url", help="Override VLP_DATABASE_URL.", show_default=False)
+]
+
+
+@app.command()
+def serve(
+    host: Annotated[str | None, typer.Option(help="Bind address (VLP_HOST).")] = None,
+    port: Annotated[int | None, typer.Option(help="Port (VLP_PORT).")] = None,
+    demo: Annotated[bool, typer.Option("--demo", help="Load the demo venues and print keys first.")] = False,
+    database_url: DatabaseOption = None,
+) -> None:
+    """Migrate the database to the latest schema, then serve the API."""
+    from app.main import run
+    from app.persistence import migrate
+
+    settings = _settings(database_url)
+    overrides = {k: v for k, v in {"host": host, "port": port}.items() if v is not None}
+    if overrides:
+        settings = settings.model_copy(update=overrides)
+    engine = _engine(settings)
+    migrate.upgrade(engine)
+    if demo:
+        _load_demo(engine, settings)
+    engine.dispose()
+    typer.echo(f"serving on http://{settings.host}:{settings.port}  (docs: /docs, database: {engine.dialect.name})")
+    run(settings)
+
+
+@app.command("demo")
+def demo_command(database_url: DatabaseOption = None) -> None:
+    """Load the three papers' rooms as demo venues (idempotent) and print one key per role."""
+    from app.persistence import migrate
+
+    settings = _settings(database_url)
+    engine = _engine(settings)
+    migrate.upgrade(engine)
+    _load_demo(engine, settings)
+    engine.dispose()
+
+
+def _load_demo(engine, settings: Settings) -> None:  # type: ignore[no-untyped-def]
+    from app.persistence.session import make_session_factory, session_scope
+    from app.services.demo import load_demo
+
+    with session_scope(make_session_factory(engine)) as session:
+        result = load_demo(session)
+    for name in result.venues_created:
+        typer.echo(f"created demo venue: {name}")
+    for name in result.venues_present:
+        typer.echo(f"demo venue already present: {name}")
+    typer.echo("API keys for the demo (shown once; send as the X-API-Key header):")
+    for role, key in result.keys.items():
+        typer.echo(f"  {role:<7} {key}")
+    viewer = result.keys.get("viewer")
+    if viewer:
+        typer.echo(f"try: curl -H 'X-API-Key: {viewer}' http://{settings.host}:{settings.port}/v1/venues")
+
+
+@db_app.command("upgrade")
+def db_upgrade(revision: str = "head", database_url: DatabaseOption = None) -> None:
+    """Apply migrations up to REVISION (default: head)."""
+    from app.persistence import migrate
+
+    engine = _engine(_settings(database_url))
+    migrate.upgrade(engine, revision)
+    typer.echo(f"database at revision {migrate.current_revision(engine)}")
+
+
+@db_app.command("downgrade")
+def db_downgrade(revision: str, database_url: DatabaseOption = None) -> None:
+    """Revert migrations down to REVISION ('base' removes every table)."""
+    from app.persistence import migrate
+
+    engine = _engine(_settings(database_url))
+    migrate.downgrade(engine, revision)
+    typer.echo(f"database at revision {migrate.current_revision(engine) or 'base'}")
+
+
+@keys_app.command("create")
+def keys_create(
+    name: Annotated[str, typer.Option(help="Who or what uses the key.")],
+    role: Annotated[str, typer.Option(help="admin, device or viewer.")],
+    database_url: DatabaseOption = None,
+) -> None:
+    """Create an API key and print it (it is stored hashed and cannot be shown again)."""
+    from app.errors import VlpError
+    from app.persistence.session import make_session_factory, session_scope
+    from app.services import api_keys
+
+    engine = _engine(_settings(database_url))
+    with session_scope(make_session_factory(engine)) as session:
+        try:
+            row, key = api_keys.create_key(session, name=name, role=role)
+        except VlpError as error:
+            typer.echo(f"error: {error.detail}", err=True)
+            raise typer.Exit(2) from error
+        typer.echo(f"created key {row.id} ({row.role}, {row.name}):")
+        typer.echo(key)
+
+
+@keys_app.command("list")
+def keys_list(database_url: DatabaseOption = None) -> None:
+    """List keys (prefix, role, name, state) — never the keys themselves."""
+    from app.persistence.session import make_session_factory, session_scope
+    from app.services import api_keys
+
+    engine = _engine(_settings(database_url))
+    with session_scope(make_session_factory(engine)) as session:
+        for row in api_keys.list_keys(session):
+            state = f"revoked {row.revoked_at:%Y-%m-%d %H:%M}" if row.revoked_at else "active"
+            typer.echo(f"{row.id:>4}  {row.prefix}…  {row.role:<7} {state:<24} {row.name}")
+
+
+@keys_app.command("revoke")
+def keys_revoke(key: Annotated[str, typer.Argument(help="Key id or its shown prefix.")], database_url: DatabaseOption = None) -> None:
+    """Revoke a key by id or prefix; requests with it get 401 from then on."""
+    from app.errors import VlpError
+    from app.persistence.session import make_session_factory, session_scope
+    from app.services import api_keys
+
+    engine = _engine(_settings(database_url))
+    with session_scope(make_session_factory(engine)) as session:
+        try:
+            row = api_keys.revoke_key(session, key)
+        except VlpError as error:
+            typer.echo(f"error: {error.detail}", err=True)
+            raise typer.Exit(2) from error
+        typer.echo(f"revoked key {row.id} ({row.role}, {row.name})")
+
+
+@app.command("openapi")
+def openapi_command(
+    output: Annotated[Path, typer.Option("--output", "-o", help="Where to write the spec.")] = DEFAULT_OPENAPI_PATH,
+) -> None:
+    """Write the OpenAPI document (the committed openapi/openapi.json is checked against it by a test)."""
+    from app.main import create_app
+
+    spec = create_app(Settings()).openapi()
+    output.parent.mkdir(parents=True, exist_ok=True)
+    output.write_text(render_openapi(spec))
+    typer.echo(f"wrote {output}")
+
+
+def render_openapi(spec: dict[str, object]) -> str:
+    return json.dumps(spec, indent=2, sort_keys=True, ensure_ascii=False) + "\n"
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,86 @@
+"""Service settings, read from ``VLP_*`` environment variables (or a ``.env`` file).
+
+Nothing here runs at import time: call :func:`get_settings` (cached) or build
+``Settings(...)`` explicitly, e.g. in tests.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Literal
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+DEFAULT_DATABASE_URL = "sqlite:///./vlp.sqlite3"
+
+
+class Settings(BaseSettings):
+    """All runtime configuration of the service.
+
+    Environment variables carry the ``VLP_`` prefix, e.g. ``VLP_DATABASE_URL``.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="VLP_", env_file=".env", extra="ignore")
+
+    database_url: str = Field(
+        DEFAULT_DATABASE_URL,
+        description=(
+            "SQLAlchemy URL. Default: an embedded SQLite file in the working directory. "
+            "PostgreSQL: postgresql+psycopg://user:pass@host:5432/dbname"
+        ),
+    )
+    database_echo: bool = False
+
+    # --- request limits -----------------------------------------------------------
+    max_body_bytes: int = Field(
+        4 * 1024 * 1024, gt=0, description="Largest JSON/CSV request body accepted (bytes)."
+    )
+    max_upload_bytes: int = Field(
+        64 * 1024 * 1024,
+        gt=0,
+        description="Largest multipart (image upload) request body accepted (bytes).",
+    )
+    max_image_pixels: int = Field(
+        52_000_000, gt=0, description="Largest decoded image accepted (width × height pixels)."
+    )
+    max_leds_per_venue: int = Field(10_000, gt=0)
+
+    # --- auth -------------------------------------------------------------------------
+    auth_enabled: bool = Field(True, description="Require API keys. Disable only for local experiments.")
+    bootstrap_admin_key: str | None = Field(
+        None,
+        description=(
+            "If set and the database holds no active admin key, this key is stored (hashed) as the "
+            "first admin key at startup. Use it once, create real keys with it, then unset it."
+        ),
+    )
+
+    # --- logging ----------------------------------------------------------------------
+    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+    log_json: bool = True
+
+    # --- server -----------------------------------------------------------------------
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=1, le=65535)
+    cors_allow_origins: list[str] = Field(default_factory=lambda: ["*"])
+
+    @field_validator("database_url")
+    @classmethod
+    def _known_driver(cls, url: str) -> str:
+        if not (url.startswith("sqlite") or url.startswith("postgresql")):
+            raise ValueError("database_url must be a sqlite:// or postgresql+psycopg:// URL")
+        if url.startswith("postgresql://") or url.startswith("postgres://"):
+            # psycopg (v3) is the driver we ship; spell it out so SQLAlchemy does not look for psycopg2.
+            url = "postgresql+psycopg://" + url.split("://", 1)[1]
+        return url
+
+    @property
+    def is_sqlite(self) -> bool:
+        return self.database_url.startswith("sqlite")
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """Settings from the environment, read once per process."""
+    return Settings()

@@ -1,0 +1,119 @@
+"""Application factory. ``create_app(settings)`` builds the app; the lifespan owns the engine.
+
+Run with ``vlp serve`` (migrates first) or ``uvicorn --factory app.main:create_app``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.openapi.utils import get_openapi
+from pydantic.json_schema import models_json_schema
+from sqlalchemy.exc import OperationalError, ProgrammingError
+
+from app import __version__
+from app.api.middleware import BodySizeLimitMiddleware, RequestContextMiddleware
+from app.api.problems import install_problem_handlers
+from app.api.routes import health
+from app.api.router import build_api_router
+from app.config import Settings, get_settings
+from app.observability import configure_logging
+from app.persistence.session import make_engine, make_session_factory, session_scope
+
+logger = logging.getLogger("app")
+
+DESCRIPTION = """
+Indoor visible-light positioning: camera frames of rolling-shutter LED beacons, stereo pairs and
+photodiode samples in, position fixes and routes out.
+
+**Conventions.** Venue frame: right-handed, metres, z up, floor z = 0, origin at a venue corner.
+`heading_deg`: clockwise from the venue's +y axis seen from above, [0, 360).
+Errors: RFC 9457 `application/problem+json`. Auth: `X-API-Key` header (roles admin ⊇ device ⊇ viewer).
+"""
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the FastAPI app; nothing connects to a database until the lifespan starts."""
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        engine = make_engine(settings.database_url, echo=settings.database_echo)
+        app.state.engine = engine
+        app.state.session_factory = make_session_factory(engine)
+        if settings.bootstrap_admin_key:
+            _bootstrap_admin(app, settings.bootstrap_admin_key)
+        logger.info("service started", extra={"database": engine.dialect.name, "version": __version__})
+        try:
+            yield
+        finally:
+            engine.dispose()
+
+    app = FastAPI(
+        title="VLP service",
+        version=__version__,
+        description=DESCRIPTION,
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    install_problem_handlers(app)
+    app.include_router(health.router)
+    app.include_router(build_api_router())
+    # Middleware run outside-in in reverse order of adding: request id first, then size limit, then CORS.
+    app.add_middleware(
+        CORSMiddleware,
+        allow_origins=settings.cors_allow_origins,
+        allow_methods=["*"],
+        allow_headers=["*"],
+        expose_headers=["ETag", "X-Request-ID"],
+    )
+    app.add_middleware(
+        BodySizeLimitMiddleware,
+        max_body_bytes=settings.max_body_bytes,
+        max_upload_bytes=settings.max_upload_bytes,
+    )
+    app.add_middleware(RequestContextMiddleware)
+    app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
+    return app
+
+
+def _bootstrap_admin(app: FastAPI, key: str) -> None:
+    from app.services.api_keys import ensure_bootstrap_admin
+
+    try:
+        with session_scope(app.state.session_factory) as session:
+            if ensure_bootstrap_admin(session, key):
+                logger.warning("stored VLP_BOOTSTRAP_ADMIN_KEY as the first admin key; unset it once used")
+    except (OperationalError, ProgrammingError):
+        logger.error("cannot store the bootstrap admin key: the database is not migrated (run `vlp db upgrade`)")
+
+
+def _openapi(app: FastAPI) -> dict[str, Any]:
+    """OpenAPI with the shared schemas that routes reference only by name (fix, LED-map bodies)."""
+    if app.openapi_schema:
+        return app.openapi_schema
+    from app.api.schemas.fixes import FixRead
+    from app.api.schemas.leds import LedMapPut
+
+    schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+    _, extra = models_json_schema(
+        [(FixRead, "serialization"), (LedMapPut, "validation")], ref_template="#/components/schemas/{model}"
+    )
+    components = schema.setdefault("components", {}).setdefault("schemas", {})
+    for name, definition in extra.get("$defs", {}).items():
+        components.setdefault(name, definition)
+    app.openapi_schema = schema
+    return schema
+
+
+def run(settings: Settings) -> None:
+    """Serve with uvicorn (used by ``vlp serve``)."""
+    import uvicorn
+
+    configure_logging(settings.log_level, json_lines=settings.log_json)
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_config=None)

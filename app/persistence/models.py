@@ -1,0 +1,242 @@
+"""Database models (SQLAlchemy 2 typed ORM). The schema is created only by Alembic migrations.
+
+Coordinates are in the venue frame (right-handed, metres, z up, floor z = 0, origin at a venue
+corner); see the README's "Conventions" section.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    Boolean,
+    CheckConstraint,
+    Float,
+    ForeignKey,
+    Integer,
+    String,
+    Text,
+    UniqueConstraint,
+    func,
+    select,
+)
+from sqlalchemy.orm import Mapped, column_property, mapped_column, relationship
+
+from app.persistence.base import Base, TimestampMixin, UtcDateTime
+
+
+class Venue(TimestampMixin, Base):
+    """A room, hall or corridor with ceiling LEDs.
+
+    ``map_version`` increases by one on every change to the venue's LEDs or path graph; it is the
+    ETag of the LED map.
+    """
+
+    __tablename__ = "venue"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), unique=True)
+    description: Mapped[str] = mapped_column(Text, default="")
+    size_x_m: Mapped[float] = mapped_column(Float)
+    size_y_m: Mapped[float] = mapped_column(Float)
+    size_z_m: Mapped[float] = mapped_column(Float)
+    #: compass heading (deg, clockwise from magnetic north) of the venue's +y axis
+    y_axis_azimuth_deg: Mapped[float] = mapped_column(Float, default=0.0)
+    #: the beacon scheme new LEDs get when none is given
+    default_beacon_scheme: Mapped[str] = mapped_column(String(32), default="manchester")
+    map_version: Mapped[int] = mapped_column(Integer, default=1)
+
+    leds: Mapped[list[Led]] = relationship(
+        back_populates="venue", cascade="all, delete-orphan", passive_deletes=True, order_by="Led.id"
+    )
+    path_graph: Mapped[PathGraph | None] = relationship(
+        back_populates="venue", cascade="all, delete-orphan", passive_deletes=True, uselist=False
+    )
+
+    __table_args__ = (
+        CheckConstraint("size_x_m > 0 AND size_y_m > 0 AND size_z_m > 0", name="positive_size"),
+    )
+
+
+class Controller(TimestampMixin, Base):
+    """A transmitter controller box that drives LEDs; reached by one URL-style address.
+
+    ``address`` is what ``serial.serial_for_url`` opens: ``/dev/ttyUSB0``, ``socket://10.0.0.7:4001``,
+    ``loop://`` …
+    """
+
+    __tablename__ = "controller"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), unique=True)
+    address: Mapped[str] = mapped_column(String(500))
+    settings: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+
+    leds: Mapped[list[Led]] = relationship(back_populates="controller", passive_deletes=True)
+
+
+class Led(TimestampMixin, Base):
+    """One ceiling LED of a venue: where it is, what it sends, how it radiates."""
+
+    __tablename__ = "led"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    venue_id: Mapped[int] = mapped_column(ForeignKey("venue.id", ondelete="CASCADE"), index=True)
+    label: Mapped[str] = mapped_column(String(100), default="")
+    x_m: Mapped[float] = mapped_column(Float)
+    y_m: Mapped[float] = mapped_column(Float)
+    z_m: Mapped[float] = mapped_column(Float)
+    diameter_m: Mapped[float] = mapped_column(Float)
+    #: unit normal of the emitting face in the venue frame; (0, 0, -1) is straight down
+    facing_x: Mapped[float] = mapped_column(Float, default=0.0)
+    facing_y: Mapped[float] = mapped_column(Float, default=0.0)
+    facing_z: Mapped[float] = mapped_column(Float, default=-1.0)
+    beacon_scheme: Mapped[str] = mapped_column(String(32))
+    #: Manchester id, extended id, or tone frequency in Hz, by scheme
+    beacon_value: Mapped[int] = mapped_column(Integer)
+    # photodiode (Lambertian) model ------------------------------------------------------
+    tx_power_w: Mapped[float | None] = mapped_column(Float, nullable=True)
+    lambertian_order: Mapped[float | None] = mapped_column(Float, nullable=True)
+    half_power_angle_deg: Mapped[float | None] = mapped_column(Float, nullable=True)
+    #: calibrated gain K in RSS = K cos^m(phi) cos(psi) / d^2; overrides the physical constants
+    calibrated_gain: Mapped[float | None] = mapped_column(Float, nullable=True)
+    calibrated_order: Mapped[float | None] = mapped_column(Float, nullable=True)
+    cdma_code_index: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    # provisioning --------------------------------------------------------------------------
+    controller_id: Mapped[int | None] = mapped_column(
+        ForeignKey("controller.id", ondelete="SET NULL"), nullable=True, index=True
+    )
+    channel: Mapped[int | None] = mapped_column(Integer, nullable=True)
+
+    venue: Mapped[Venue] = relationship(back_populates="leds")
+    controller: Mapped[Controller | None] = relationship(back_populates="leds")
+
+    @property
+    def facing(self) -> list[float]:
+        return [self.facing_x, self.facing_y, self.facing_z]
+
+    @property
+    def beacon(self) -> dict[str, Any]:
+        return {"scheme": self.beacon_scheme, "value": self.beacon_value}
+
+    __table_args__ = (
+        UniqueConstraint("venue_id", "beacon_scheme", "beacon_value"),
+        UniqueConstraint("venue_id", "cdma_code_index"),
+        UniqueConstraint("controller_id", "channel"),
+        CheckConstraint("diameter_m > 0", name="positive_diameter"),
+    )
+
+
+class CameraProfile(TimestampMixin, Base):
+    """Intrinsics and rolling-shutter timing of one camera model (or one calibrated unit)."""
+
+    __tablename__ = "camera_profile"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), unique=True)
+    width_px: Mapped[int] = mapped_column(Integer)
+    height_px: Mapped[int] = mapped_column(Integer)
+    fx_px: Mapped[float] = mapped_column(Float)
+    fy_px: Mapped[float] = mapped_column(Float)
+    cx_px: Mapped[float] = mapped_column(Float)
+    cy_px: Mapped[float] = mapped_column(Float)
+    #: OpenCV distortion coefficients (k1, k2, p1, p2[, k3[, k4, k5, k6]])
+    distortion: Mapped[list[float]] = mapped_column(JSON, default=list)
+    row_time_us: Mapped[float] = mapped_column(Float)
+    exposure_us: Mapped[float | None] = mapped_column(Float, nullable=True)
+    #: "rows": the shutter reads image rows (v) one after another; "columns" for a sensor mounted sideways
+    readout_axis: Mapped[str] = mapped_column(String(16), default="rows")
+    #: 3x3 rotation taking camera-frame vectors to the device (IMU) frame, row-major
+    R_device_cam: Mapped[list[list[float]]] = mapped_column(JSON)
+    mirrored: Mapped[bool] = mapped_column(Boolean, default=False)
+
+
+class StereoRig(TimestampMixin, Base):
+    """Two camera profiles and the rigid transforms between them and the IMU."""
+
+    __tablename__ = "stereo_rig"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), unique=True)
+    left_camera_id: Mapped[int] = mapped_column(ForeignKey("camera_profile.id", ondelete="RESTRICT"))
+    right_camera_id: Mapped[int] = mapped_column(ForeignKey("camera_profile.id", ondelete="RESTRICT"))
+    #: rotation and translation taking left-camera coordinates to right-camera coordinates (OpenCV R, T)
+    R_right_left: Mapped[list[list[float]]] = mapped_column(JSON)
+    t_right_left_m: Mapped[list[float]] = mapped_column(JSON)
+    #: rotation taking rig (left-camera) vectors to the IMU frame
+    R_imu_rig: Mapped[list[list[float]]] = mapped_column(JSON)
+
+    left_camera: Mapped[CameraProfile] = relationship(foreign_keys=[left_camera_id])
+    right_camera: Mapped[CameraProfile] = relationship(foreign_keys=[right_camera_id])
+
+
+class PathGraph(TimestampMixin, Base):
+    """A venue's network of safe paths for navigation (one per venue)."""
+
+    __tablename__ = "path_graph"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    venue_id: Mapped[int] = mapped_column(ForeignKey("venue.id", ondelete="CASCADE"), unique=True)
+    #: "uploaded" or "led_grid"
+    source: Mapped[str] = mapped_column(String(32), default="uploaded")
+
+    venue: Mapped[Venue] = relationship(back_populates="path_graph")
+    nodes: Mapped[list[PathNode]] = relationship(
+        cascade="all, delete-orphan", passive_deletes=True, order_by="PathNode.id"
+    )
+    edges: Mapped[list[PathEdge]] = relationship(
+        cascade="all, delete-orphan", passive_deletes=True, order_by="PathEdge.id"
+    )
+
+
+class PathNode(Base):
+    __tablename__ = "path_node"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    graph_id: Mapped[int] = mapped_column(ForeignKey("path_graph.id", ondelete="CASCADE"), index=True)
+    #: the client's name for the node, unique within the graph
+    key: Mapped[str] = mapped_column(String(100))
+    x_m: Mapped[float] = mapped_column(Float)
+    y_m: Mapped[float] = mapped_column(Float)
+
+    __table_args__ = (UniqueConstraint("graph_id", "key"),)
+
+
+class PathEdge(Base):
+    __tablename__ = "path_edge"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    graph_id: Mapped[int] = mapped_column(ForeignKey("path_graph.id", ondelete="CASCADE"), index=True)
+    from_key: Mapped[str] = mapped_column(String(100))
+    to_key: Mapped[str] = mapped_column(String(100))
+    one_way: Mapped[bool] = mapped_column(Boolean, default=False)
+
+
+class ApiKey(Base):
+    """An API key; only its SHA-256 hash is stored."""
+
+    __tablename__ = "api_key"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(200))
+    role: Mapped[str] = mapped_column(String(16))
+    #: the first characters of the key, shown in listings so a key can be recognised
+    prefix: Mapped[str] = mapped_column(String(32), index=True)
+    key_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    created_at: Mapped[datetime] = mapped_column(UtcDateTime())
+    revoked_at: Mapped[datetime | None] = mapped_column(UtcDateTime(), nullable=True)
+
+    __table_args__ = (CheckConstraint("role IN ('admin', 'device', 'viewer')", name="known_role"),)
+
+
+# Counts shown in listings, computed in the same SELECT (no N+1 queries).
+Venue.led_count = column_property(  # type: ignore[attr-defined]
+    select(func.count(Led.id)).where(Led.venue_id == Venue.id).correlate_except(Led).scalar_subquery(),
+    deferred=False,
+)
+Controller.led_count = column_property(  # type: ignore[attr-defined]
+    select(func.count(Led.id)).where(Led.controller_id == Controller.id).correlate_except(Led).scalar_subquery(),
+    deferred=False,
+)

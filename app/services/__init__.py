@@ -1,0 +1,1 @@
+"""Use cases: load and store through persistence, call algorithms, own the transactions."""

@@ -1,0 +1,136 @@
+"""LED maps as CSV: one LED per line, a header naming the columns.
+
+Columns (header required, order free; empty cell = not given)::
+
+    label,x_m,y_m,z_m,diameter_m,beacon_scheme,beacon_value,facing_x,facing_y,facing_z,
+    tx_power_w,lambertian_order,half_power_angle_deg,calibrated_gain,calibrated_order,
+    cdma_code_index,controller_id,channel
+
+Required: x_m, y_m, z_m, diameter_m, beacon_value. ``beacon_scheme`` defaults to the venue's
+default scheme. ``facing_*`` default to (0, 0, -1).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Sequence
+from typing import Any
+
+from app.errors import InvalidInput
+from app.persistence.models import Led
+
+FLOAT_COLUMNS = (
+    "x_m", "y_m", "z_m", "diameter_m", "facing_x", "facing_y", "facing_z", "tx_power_w",
+    "lambertian_order", "half_power_angle_deg", "calibrated_gain", "calibrated_order",
+)  # fmt: skip
+INT_COLUMNS = ("beacon_value", "cdma_code_index", "controller_id", "channel")
+TEXT_COLUMNS = ("label", "beacon_scheme")
+COLUMNS = ("label", "x_m", "y_m", "z_m", "diameter_m", "beacon_scheme", "beacon_value", "facing_x",
+           "facing_y", "facing_z", "tx_power_w", "lambertian_order", "half_power_angle_deg",
+           "calibrated_gain", "calibrated_order", "cdma_code_index", "controller_id", "channel")  # fmt: skip
+REQUIRED = ("x_m", "y_m", "z_m", "diameter_m", "beacon_value")
+MAX_ROWS = 10_000
+
+
+def parse_led_csv(text: str, *, default_scheme: str) -> list[tuple[int, dict[str, Any]]]:
+    """Parse CSV text into ``(line number, LED fields)`` pairs, fields in the API's shape.
+
+    The fields use the JSON layout (nested ``beacon``, ``facing`` list) so one validator serves both.
+
+    Raises
+    ------
+    InvalidInput
+        With ``errors`` listing each bad line and column, so a user can fix them all at once.
+    """
+    if text.startswith("\ufeff"):  # a BOM from spreadsheet exports
+        text = text[1:]
+    if not text.strip():
+        raise InvalidInput("the CSV body is empty; expected a header line and one line per LED")
+    try:
+        dialect = csv.Sniffer().sniff(text.split("\n", 1)[0], delimiters=",;\t")
+    except csv.Error:
+        dialect = csv.excel
+    reader = csv.DictReader(io.StringIO(text), dialect=dialect)
+    header = [h.strip() for h in (reader.fieldnames or [])]
+    unknown = [h for h in header if h not in COLUMNS]
+    missing = [c for c in REQUIRED if c not in header]
+    if unknown or missing:
+        parts = []
+        if unknown:
+            parts.append(f"unknown column(s) {', '.join(unknown)}")
+        if missing:
+            parts.append(f"missing required column(s) {', '.join(missing)}")
+        raise InvalidInput(
+            f"bad CSV header: {'; '.join(parts)}. Known columns: {', '.join(COLUMNS)}",
+            errors=[{"line": 1, "message": p} for p in parts],
+        )
+    reader.fieldnames = header
+    leds: list[tuple[int, dict[str, Any]]] = []
+    errors: list[dict[str, Any]] = []
+    try:
+        for record in reader:
+            line = reader.line_num
+            if len(leds) >= MAX_ROWS:
+                raise InvalidInput(f"the CSV holds more than {MAX_ROWS} LEDs")
+            if None in record:  # more cells than header columns
+                errors.append({"line": line, "message": "more cells than header columns"})
+                continue
+            if all((v or "").strip() == "" for v in record.values()):
+                continue  # blank line
+            led, line_errors = _parse_record(record, line, default_scheme)
+            errors.extend(line_errors)
+            if led is not None:
+                leds.append((line, led))
+    except csv.Error as error:
+        raise InvalidInput(f"unreadable CSV near line {reader.line_num}: {error}") from error
+    if errors:
+        summary = "; ".join(f"line {e['line']}, {e.get('column', 'row')}: {e['message']}" for e in errors[:5])
+        raise InvalidInput(f"{len(errors)} error(s) in the CSV: {summary}", errors=errors)
+    return leds
+
+
+def _parse_record(record: dict[str, str | None], line: int, default_scheme: str):  # type: ignore[no-untyped-def]
+    errors: list[dict[str, Any]] = []
+    values: dict[str, Any] = {}
+    for column, raw in record.items():
+        cell = (raw or "").strip()
+        if cell == "":
+            if column in REQUIRED:
+                errors.append({"line": line, "column": column, "message": "required, but empty"})
+            continue
+        try:
+            if column in FLOAT_COLUMNS:
+                number = float(cell)
+                if not math.isfinite(number):
+                    raise ValueError
+                values[column] = number
+            elif column in INT_COLUMNS:
+                values[column] = int(cell)
+            else:
+                values[column] = cell
+        except ValueError:
+            kind = "a finite number" if column in FLOAT_COLUMNS else "an integer"
+            errors.append({"line": line, "column": column, "message": f"{cell!r} is not {kind}"})
+    if errors:
+        return None, errors
+    led: dict[str, Any] = {k: v for k, v in values.items() if not k.startswith(("facing_", "beacon_"))}
+    led["beacon"] = {"scheme": values.get("beacon_scheme", default_scheme), "value": values["beacon_value"]}
+    if any(k in values for k in ("facing_x", "facing_y", "facing_z")):
+        led["facing"] = [values.get("facing_x", 0.0), values.get("facing_y", 0.0), values.get("facing_z", -1.0)]
+    return led, []
+
+
+def leds_to_csv(leds: Sequence[Led]) -> str:
+    """Write LEDs as CSV with every column, in the order of :data:`COLUMNS`; round-trips with parse."""
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(COLUMNS)
+    for led in leds:
+        writer.writerow(["" if getattr(led, c) is None else _cell(getattr(led, c)) for c in COLUMNS])
+    return out.getvalue()
+
+
+def _cell(value: Any) -> str:
+    return repr(value) if isinstance(value, float) else str(value)

@@ -1,0 +1,215 @@
+"""LED-map use cases: one LED at a time, or the whole map replaced atomically.
+
+Every write checks the LED against its venue (inside the box, beacon unique, CDMA code unique,
+controller exists, controller channel unique) before anything is stored, and bumps the venue's
+map version through :func:`app.services.venues.claim_map_version`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from sqlalchemy import delete, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from app.errors import Conflict, InvalidInput, NotFound
+from app.persistence.models import Controller, Led, Venue
+from app.services.venues import IfMatch, claim_map_version, get_venue, led_inside_venue
+
+LedFields = Mapping[str, Any]
+
+
+def get_led_map(session: Session, venue_id: int) -> tuple[Venue, list[Led]]:
+    venue = get_venue(session, venue_id)
+    leds = list(session.scalars(select(Led).where(Led.venue_id == venue_id).order_by(Led.id)))
+    return venue, leds
+
+
+def get_led(session: Session, venue_id: int, led_id: int) -> Led:
+    led = session.get(Led, led_id)
+    if led is None or led.venue_id != venue_id:
+        raise NotFound(f"LED {led_id} does not exist in venue {venue_id}", venue_id=venue_id, led_id=led_id)
+    return led
+
+
+def create_led(session: Session, venue_id: int, fields: LedFields, if_match: IfMatch = None) -> Led:
+    venue = get_venue(session, venue_id)
+    row = _to_columns(venue, fields)
+    others = list(session.scalars(select(Led).where(Led.venue_id == venue_id)))
+    _check_map(session, venue, [row], existing=others)
+    claim_map_version(session, venue, if_match, required=False)
+    led = Led(venue_id=venue_id, **row)
+    session.add(led)
+    _commit(session)
+    session.refresh(led)
+    return led
+
+
+def update_led(
+    session: Session, venue_id: int, led_id: int, changes: LedFields, if_match: IfMatch = None
+) -> Led:
+    venue = get_venue(session, venue_id)
+    led = get_led(session, venue_id, led_id)
+    merged = {column: getattr(led, column) for column in _COLUMNS}
+    merged.update(_to_columns(venue, changes, partial=True))
+    if merged["lambertian_order"] is not None and merged["half_power_angle_deg"] is not None:
+        # a PATCH that sets one of the two clears the other, so the LED keeps a single specification
+        if "lambertian_order" in changes:
+            merged["half_power_angle_deg"] = None
+        else:
+            merged["lambertian_order"] = None
+    others = list(session.scalars(select(Led).where(Led.venue_id == venue_id, Led.id != led_id)))
+    _check_map(session, venue, [merged], existing=others)
+    claim_map_version(session, venue, if_match, required=False)
+    for column, value in merged.items():
+        setattr(led, column, value)
+    _commit(session)
+    session.refresh(led)
+    return led
+
+
+def delete_led(session: Session, venue_id: int, led_id: int, if_match: IfMatch = None) -> None:
+    venue = get_venue(session, venue_id)
+    led = get_led(session, venue_id, led_id)
+    claim_map_version(session, venue, if_match, required=False)
+    session.delete(led)
+    session.commit()
+
+
+def replace_led_map(
+    session: Session, venue_id: int, leds: Sequence[LedFields], if_match: IfMatch
+) -> tuple[Venue, list[Led]]:
+    """Replace all LEDs of a venue in one transaction; nothing changes if any LED is rejected."""
+    venue = get_venue(session, venue_id)
+    rows = [_to_columns(venue, fields) for fields in leds]
+    _check_map(session, venue, rows, existing=[])
+    claim_map_version(session, venue, if_match, required=True)
+    session.execute(delete(Led).where(Led.venue_id == venue_id))
+    session.add_all([Led(venue_id=venue_id, **row) for row in rows])
+    _commit(session)
+    return get_led_map(session, venue_id)
+
+
+# --- validation ------------------------------------------------------------------------------
+
+_COLUMNS = (
+    "label", "x_m", "y_m", "z_m", "diameter_m", "facing_x", "facing_y", "facing_z",
+    "beacon_scheme", "beacon_value", "tx_power_w", "lambertian_order", "half_power_angle_deg",
+    "calibrated_gain", "calibrated_order", "cdma_code_index", "controller_id", "channel",
+)  # fmt: skip
+
+
+def _to_columns(venue: Venue, fields: LedFields, *, partial: bool = False) -> dict[str, Any]:
+    """Flatten the API's LED fields (nested beacon, facing vector) into model columns."""
+    row: dict[str, Any] = {}
+    for key, value in fields.items():
+        if key == "beacon":
+            row["beacon_scheme"] = value["scheme"]
+            row["beacon_value"] = value["value"]
+        elif key == "facing":
+            row["facing_x"], row["facing_y"], row["facing_z"] = (float(v) for v in value)
+        elif key in _COLUMNS:
+            row[key] = value
+        else:
+            raise InvalidInput(f"unknown LED field {key!r}")
+    if not partial:
+        row.setdefault("label", "")
+        row.setdefault("facing_x", 0.0)
+        row.setdefault("facing_y", 0.0)
+        row.setdefault("facing_z", -1.0)
+        for column in _COLUMNS:
+            row.setdefault(column, None)
+    return row
+
+
+def _describe(row: Mapping[str, Any], index: int | None) -> str:
+    where = f"LED #{index + 1} in the map" if index is not None else "the LED"
+    label = f" ({row['label']!r})" if row.get("label") else ""
+    return where + label
+
+
+def _check_map(
+    session: Session, venue: Venue, rows: Sequence[Mapping[str, Any]], *, existing: Sequence[Led]
+) -> None:
+    """Reject rows outside the venue (422), unknown controllers (422) and duplicates (409)."""
+    many = len(rows) > 1
+    errors: list[dict[str, Any]] = []
+    for i, row in enumerate(rows):
+        if not led_inside_venue(venue, row["x_m"], row["y_m"], row["z_m"]):
+            errors.append(
+                {
+                    "index": i,
+                    "message": (
+                        f"{_describe(row, i if many else None)} at ({row['x_m']}, {row['y_m']}, {row['z_m']}) m "
+                        f"lies outside venue {venue.id} ({venue.size_x_m} × {venue.size_y_m} × "
+                        f"{venue.size_z_m} m)"
+                    ),
+                }
+            )
+    controller_ids = {row["controller_id"] for row in rows if row.get("controller_id") is not None}
+    if controller_ids:
+        known = set(session.scalars(select(Controller.id).where(Controller.id.in_(controller_ids))))
+        for missing in sorted(controller_ids - known):
+            errors.append({"message": f"controller {missing} does not exist"})
+    if errors:
+        raise InvalidInput("; ".join(e["message"] for e in errors[:5]), errors=errors)
+
+    seen_beacons: dict[tuple[str, int], str] = {
+        (led.beacon_scheme, led.beacon_value): f"LED {led.id}" for led in existing
+    }
+    seen_codes: dict[int, str] = {
+        led.cdma_code_index: f"LED {led.id}" for led in existing if led.cdma_code_index is not None
+    }
+    seen_channels: dict[tuple[int, int], str] = {
+        (led.controller_id, led.channel): f"LED {led.id}"
+        for led in existing
+        if led.controller_id is not None and led.channel is not None
+    }
+    # a channel is unique per controller across venues too
+    channel_rows = [r for r in rows if r.get("controller_id") is not None and r.get("channel") is not None]
+    if channel_rows:
+        excluded = {led.id for led in existing} | _ids_being_replaced(session, venue, existing)
+        query = select(Led).where(Led.controller_id.in_({r["controller_id"] for r in channel_rows}))
+        for led in session.scalars(query):
+            if led.id not in excluded and led.channel is not None:
+                seen_channels.setdefault((led.controller_id, led.channel), f"LED {led.id} of venue {led.venue_id}")
+    for i, row in enumerate(rows):
+        who = _describe(row, i if many else None)
+        beacon = (row["beacon_scheme"], row["beacon_value"])
+        if beacon in seen_beacons:
+            raise Conflict(
+                f"{who} has beacon {beacon[0]} {beacon[1]}, already used by {seen_beacons[beacon]} "
+                f"of venue {venue.id}; beacons must be unique within a venue",
+                index=i,
+            )
+        seen_beacons[beacon] = _describe(row, i) if many else "another LED"
+        code = row.get("cdma_code_index")
+        if code is not None:
+            if code in seen_codes:
+                raise Conflict(f"{who} has CDMA code {code}, already used by {seen_codes[code]}", index=i)
+            seen_codes[code] = _describe(row, i)
+        if row.get("controller_id") is not None and row.get("channel") is not None:
+            key = (row["controller_id"], row["channel"])
+            if key in seen_channels:
+                raise Conflict(
+                    f"{who} uses channel {key[1]} of controller {key[0]}, already driving {seen_channels[key]}",
+                    index=i,
+                )
+            seen_channels[key] = _describe(row, i)
+
+
+def _ids_being_replaced(session: Session, venue: Venue, existing: Sequence[Led]) -> set[int]:
+    """For a whole-map replacement (existing == []), the venue's current LEDs are about to go."""
+    if existing:
+        return set()
+    return set(session.scalars(select(Led.id).where(Led.venue_id == venue.id)))
+
+
+def _commit(session: Session) -> None:
+    try:
+        session.commit()
+    except IntegrityError as error:  # a concurrent writer slipped a duplicate in
+        session.rollback()
+        raise Conflict(f"the LED map conflicts with stored data: {error.orig}") from error
