@@ -116,4 +116,5 @@ def run(settings: Settings) -> None:
     import uvicorn
 
     configure_logging(settings.log_level, json_lines=settings.log_json)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_config=None)
+    # our RequestContextMiddleware writes the access log (with request ids), so uvicorn's is off
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_config=None, access_log=False)

@@ -1,0 +1,45 @@
+"""The LED CSV codec: round trips and precise error reports."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from app.errors import InvalidInput
+from app.persistence.models import Led
+from app.services.led_csv import leds_to_csv, parse_led_csv
+
+finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    x=finite, y=finite, z=finite, beacon=st.integers(0, 255),
+    label=st.text(alphabet=st.characters(blacklist_categories=("Cs", "Cc")), max_size=20),
+    power=st.one_of(st.none(), st.floats(min_value=1e-3, max_value=100, allow_nan=False)),
+)  # fmt: skip
+def test_export_then_parse_gives_the_same_fields(x, y, z, beacon, label, power) -> None:
+    led = Led(
+        label=label, x_m=x, y_m=y, z_m=z, diameter_m=0.2, facing_x=0.0, facing_y=0.0, facing_z=-1.0,
+        beacon_scheme="manchester", beacon_value=beacon, tx_power_w=power,
+    )  # fmt: skip
+    [(line, fields)] = parse_led_csv(leds_to_csv([led]), default_scheme="tone")
+    assert line == 2
+    assert (fields["x_m"], fields["y_m"], fields["z_m"]) == (x, y, z)  # repr() of a float round-trips exactly
+    assert fields["beacon"] == {"scheme": "manchester", "value": beacon}
+    assert fields.get("tx_power_w") == power
+    assert fields.get("label", "") == label.strip()
+
+
+def test_errors_name_every_bad_line() -> None:
+    text = "x_m,y_m,z_m,diameter_m,beacon_value\n1,1,1,0.1,1\nx,1,1,0.1,2\n1,1,1,0.1,\n"
+    with pytest.raises(InvalidInput) as caught:
+        parse_led_csv(text, default_scheme="manchester")
+    lines = [(e["line"], e["column"]) for e in caught.value.extra["errors"]]
+    assert lines == [(3, "x_m"), (4, "beacon_value")]
+
+
+def test_blank_lines_and_bom_are_tolerated() -> None:
+    text = "\ufeffx_m,y_m,z_m,diameter_m,beacon_value\n\n1,1,1,0.1,1\n"
+    assert len(parse_led_csv(text, default_scheme="manchester")) == 1
