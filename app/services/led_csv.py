@@ -48,11 +48,11 @@ def parse_led_csv(text: str, *, default_scheme: str) -> list[tuple[int, dict[str
         text = text[1:]
     if not text.strip():
         raise InvalidInput("the CSV body is empty; expected a header line and one line per LED")
-    try:
-        dialect = csv.Sniffer().sniff(text.split("\n", 1)[0], delimiters=",;\t")
-    except csv.Error:
-        dialect = csv.excel
-    reader = csv.DictReader(io.StringIO(text), dialect=dialect)
+    # Only the delimiter is guessed (from the header line); quoting stays standard RFC 4180, since
+    # csv.Sniffer's quoting guesses mangle cells such as a lone '"'.
+    header_line = text.split("\n", 1)[0]
+    delimiter = max(",;\t", key=header_line.count)
+    reader = csv.DictReader(io.StringIO(text), dialect=csv.excel, delimiter=delimiter)
     header = [h.strip() for h in (reader.fieldnames or [])]
     unknown = [h for h in header if h not in COLUMNS]
     missing = [c for c in REQUIRED if c not in header]
