@@ -118,3 +118,8 @@ def keys(database: Database) -> Keys:
             _, key = api_keys.create_key(session, name=f"test {role}", role=role)
             headers[role] = {"X-API-Key": key}
     return Keys(**headers)
+
+
+def pytest_report_header(config: pytest.Config) -> list[str]:
+    shown = POSTGRES_URL or ""
+    return [f"database backends: {', '.join(BACKENDS)}" + (f" (PostgreSQL at {shown})" if shown else "")]

@@ -101,3 +101,21 @@ def test_delete_venue_cascades_to_leds(client: TestClient, keys: Keys, venue: di
     assert client.put(
         f"/v1/venues/{again.json()['id']}/leds", json=[led(0.5, 0.5, 1, z_m=1.0)], headers={**keys.admin, "If-Match": "*"}
     ).status_code == 200
+
+
+def test_delete_venue_cascades_to_its_path_graph(client: TestClient, keys: Keys, venue: dict, database) -> None:
+    from sqlalchemy import func, select
+
+    from app.persistence.models import PathEdge, PathGraph, PathNode
+    from app.persistence.session import make_session_factory, session_scope
+
+    with session_scope(make_session_factory(database.engine)) as session:
+        graph = PathGraph(venue_id=venue["id"], source="uploaded")
+        graph.nodes = [PathNode(key="a", x_m=0.5, y_m=0.5), PathNode(key="b", x_m=1.5, y_m=0.5)]
+        graph.edges = [PathEdge(from_key="a", to_key="b", one_way=False)]
+        session.add(graph)
+        session.commit()
+    assert client.delete(f"/v1/venues/{venue['id']}", headers=keys.admin).status_code == 204
+    with database.engine.connect() as connection:
+        counts = [connection.scalar(select(func.count()).select_from(t)) for t in (PathGraph, PathNode, PathEdge)]
+    assert counts == [0, 0, 0]
