@@ -13,8 +13,10 @@ from app.config import Settings
 app = typer.Typer(help="Indoor visible-light positioning service.", no_args_is_help=True, add_completion=False)
 db_app = typer.Typer(help="Database migrations (Alembic).", no_args_is_help=True)
 keys_app = typer.Typer(help="API keys.", no_args_is_help=True)
+bench_app = typer.Typer(help="Benchmarks: print a table and write JSON.", no_args_is_help=True)
 app.add_typer(db_app, name="db")
 app.add_typer(keys_app, name="keys")
+app.add_typer(bench_app, name="bench")
 
 DEFAULT_OPENAPI_PATH = Path(__file__).resolve().parents[1] / "openapi" / "openapi.json"
 
@@ -171,6 +173,30 @@ def openapi_command(
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_text(render_openapi(spec))
     typer.echo(f"wrote {output}")
+
+
+@bench_app.command("camera")
+def bench_camera(
+    smoke: Annotated[bool, typer.Option("--smoke", help="A tiny run (CI smoke test).")] = False,
+    frames_per_distance: Annotated[int, typer.Option(help="Frames per distance (decode rate).")] = 50,
+    poses: Annotated[int, typer.Option(help="Random poses (positioning error).")] = 300,
+    timing_frames: Annotated[int, typer.Option(help="Frames per timing row.")] = 20,
+    http: Annotated[bool, typer.Option(help="Also measure end-to-end HTTP latency.")] = True,
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 20221019,
+    out: Annotated[Path, typer.Option(help="JSON output file.")] = Path("bench-results/camera.json"),
+) -> None:
+    """Camera VLP: decode rate vs distance, positioning error, time per frame, HTTP latency."""
+    from app.bench import camera
+
+    if smoke:
+        config = camera.SMOKE
+        if not http:
+            config = camera.BenchConfig(**{**config.__dict__, "http": False})
+    else:
+        config = camera.BenchConfig(
+            frames_per_distance=frames_per_distance, poses=poses, timing_frames=timing_frames, seed=seed, http=http
+        )
+    camera.run(config, out)
 
 
 def render_openapi(spec: dict[str, object]) -> str:

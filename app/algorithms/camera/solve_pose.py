@@ -1,0 +1,612 @@
+"""Our default camera fix: a full pinhole pose from every decoded LED, with IMU priors.
+
+Model
+-----
+Unknowns ``x = (t_world_cam_m (3,), ψ, θ, φ)`` — the camera centre in the venue frame and the device
+attitude (heading, pitch, roll in radians, :mod:`app.algorithms.geometry` conventions), so that
+``R_world_cam = Rz(−ψ)·Rx(θ)·Ry(φ) · R_device_cam``. For LED i at venue point P_i:
+
+* centre (pinhole, after undistortion): ``p_c = R_world_camᵀ (P_i − t)``,
+  ``(x, y) = (p_c,x / p_c,z, p_c,y / p_c,z)``, compared with the undistorted normalised centre;
+  residuals are mapped back to pixels by the local Jacobian ∂(u, v)/∂(x, y) of the lens model
+  (diag(f_x, f_y) without distortion);
+* apparent diameter of the projected horizontal disc of diameter D, from the local affine image of
+  the disc (``_disc_diameter_px``): the major axis of the ellipse (default — what detect.py reports)
+  or the area-equivalent diameter ``√(f_x f_y)·D·√(|n_c · p_c| / p_c,z³)`` (image area =
+  solid angle × f²/cos³ of the off-axis angle; n_c = R_world_camᵀ ẑ the disc normal); on a camera
+  looking straight up both are Paper A's d = f·D/z;
+* IMU priors: θ and φ with σ_tilt, ψ with σ_heading (when known and consistent with the LEDs).
+
+Whitened residuals r = W^½ (model − observation) are minimised with ``scipy.optimize.least_squares``
+(Levenberg–Marquardt); the reported covariance is the Gauss–Newton ``(Jᵀ W J)⁻¹`` at the optimum
+(position block, m²).
+
+Starts (closed form)
+--------------------
+* 1 LED: attitude from the IMU (heading required), bearing b from the undistorted centre, range
+  from the diameter: the model scales as 1/range along a ray, so r = d_model(b)/d_observed —
+  physics-reference §3.2 steps 1–4.
+* 2 LEDs: tilt from the IMU levels both rays, m_i = (w_x, w_y)/w_z of the levelled ray w_i; with
+  h_i = z_i − z_cam, |P_B − P_A|_xy = |h_B m_B − h_A m_A| (a quadratic in h_A), and the heading is
+  the angle between the venue baseline and the levelled image baseline — so the magnetic heading is
+  not needed; the LED pair yields it.
+* ≥ 3 LEDs: every LED pair as above (with an IMU) plus PnP (all P3P solutions for 3 points; SQPnP
+  and both IPPE solutions for ≥ 4) on all LEDs and on every leave-one-out subset; the hypothesis
+  with the lowest truncated (MSAC) cost — each LED's whitened centre + diameter error² capped at
+  (outlier_threshold_px/σ)², plus the IMU priors — is refined on its consensus set (centre residual
+  ≤ ``outlier_threshold_px``), and the consensus is re-derived at the refined pose. An LED
+  outside the consensus — typically one whose decoded identity (hence venue position) is wrong —
+  is reported in ``rejected``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+
+from app.algorithms import geometry
+from app.algorithms.camera.intrinsics import (
+    CameraIntrinsics,
+    ImuAttitude,
+    validate_camera,
+    validate_imu,
+    validate_observation,
+)
+from app.algorithms.camera.results import LedObservation, PoseEstimate
+
+METHOD = "pose"
+
+#: Paper B §2.6: an LED-pair heading more than C = 50° from the magnetic one means the magnetic
+#: heading (or the pair's identity) is wrong; we then drop the heading prior and keep the geometry.
+HEADING_CONSISTENCY_DEG = 50.0
+#: image separation below which two LEDs carry no direction/scale information (px)
+MIN_SEPARATION_PX = 1.0
+#: JᵀWJ condition number above which the pose is reported as degenerate rather than made up
+MAX_CONDITION = 1e12
+#: depth (m) below which an LED counts as behind (or on) the camera
+MIN_DEPTH_M = 1e-3
+DIAMETER_MODELS = ("major_axis", "area_equivalent")
+
+
+@dataclass(frozen=True)
+class _Data:
+    """Observations as arrays. N LEDs."""
+
+    ids: tuple[int, ...]
+    P_world_m: np.ndarray  # (N, 3)
+    D_m: np.ndarray  # (N,)
+    uv_px: np.ndarray  # (N, 2) distorted pixel centres
+    d_px: np.ndarray  # (N,) apparent diameters
+    xy_norm: np.ndarray  # (N, 2) undistorted normalised centres
+    J_pix: np.ndarray  # (N, 2, 2) ∂(u, v)/∂(x, y): normalised → distorted pixels at each centre
+    mag: np.ndarray  # (N,) √|det J_pix| / √(f_x f_y): local linear magnification of the distortion (≈ 1)
+    diameter_model: str  # "major_axis" or "area_equivalent": how diameter_px was measured
+
+
+@dataclass(frozen=True)
+class _Settings:
+    pixel_sigma_px: float
+    diameter_sigma_px: float
+    heading_sigma_rad: float
+    tilt_sigma_rad: float
+    outlier_threshold_px: float
+
+
+def _prepare(observations: Sequence[LedObservation], camera: CameraIntrinsics, diameter_model: str) -> _Data:
+    ids = tuple(int(o.led_id) for o in observations)
+    P = np.array([np.asarray(o.position_world_m, dtype=float) for o in observations]).reshape(-1, 3)
+    D = np.array([o.diameter_m for o in observations], dtype=float)
+    uv = np.array([[o.u_px, o.v_px] for o in observations], dtype=float).reshape(-1, 2)
+    d = np.array([o.diameter_px for o in observations], dtype=float)
+    # physics-reference §3.1: undo Brown–Conrady distortion → normalised pinhole coordinates
+    xy = geometry.undistort_pixels(uv, camera.K, camera.distortion)
+    J_pix = np.tile(np.diag([camera.fx_px, camera.fy_px]), (len(ids), 1, 1))
+    if camera.distortion.size and np.any(camera.distortion != 0) and len(ids):
+        # local Jacobian ∂(u, v)/∂(x, y) of the distortion model at each centre (central differences)
+        eps = 1e-5
+        pts = np.concatenate([xy + [eps, 0.0], xy - [eps, 0.0], xy + [0.0, eps], xy - [0.0, eps]])
+        obj = np.column_stack([pts, np.ones(len(pts))]).reshape(-1, 1, 3)
+        pix, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), camera.K, camera.distortion)
+        pix = pix.reshape(4, -1, 2)
+        J_pix = np.stack([(pix[0] - pix[1]) / (2 * eps), (pix[2] - pix[3]) / (2 * eps)], axis=2)
+    mag = np.sqrt(np.abs(np.linalg.det(J_pix))) / camera.f_px
+    return _Data(ids, P, D, uv, d, xy, J_pix, mag, diameter_model)
+
+
+def _R_world_cam(params: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:
+    psi, theta, phi = params[3], params[4], params[5]
+    # geometry module: R_world_device = Rz(−ψ)·Rx(θ)·Ry(φ); R_world_cam = R_world_device·R_device_cam
+    return geometry.rot_z(-psi) @ geometry.rot_x(theta) @ geometry.rot_y(phi) @ camera.R_device_cam
+
+
+def _wrap_rad(angle: float | np.ndarray) -> float | np.ndarray:
+    return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
+
+
+def _disc_diameter_px(
+    p_c: np.ndarray, R_world_cam: np.ndarray, D_m: np.ndarray, J_pix: np.ndarray, model: str
+) -> np.ndarray:
+    """Apparent diameter (px, (n,)) of horizontal discs of diameter D_m (n,) centred at p_c (n, 3).
+
+    The disc's image is, to first order in D/range, the ellipse A·unit-circle with
+    A = J_pix · J(p_c) · [e_x e_y] · D/2, where J = (1/Z)[[1, 0, −X/Z], [0, 1, −Y/Z]] is the pinhole
+    Jacobian at p_c, J_pix (n, 2, 2) the lens's ∂(u, v)/∂(x, y) (diag(f_x, f_y) without distortion)
+    and e_x, e_y = R_world_camᵀ x̂, R_world_camᵀ ŷ span the disc. Its semi-axes
+    are A's singular values σ1 ≥ σ2: major-axis diameter 2σ1 (what detect.py reports), area-equivalent
+    diameter 2√(σ1σ2) = 2√|det A| (= √(f_x f_y)·D·√(|n_c·p_c|/Z³)). A camera looking straight up gives
+    the circle d = f·D/Z of Paper A either way.
+    """
+    z = p_c[:, 2]
+    xn, yn = p_c[:, 0] / z, p_c[:, 1] / z
+    e = R_world_cam[:2, :]  # rows: venue x̂, ŷ in camera coordinates
+    half = 0.5 * D_m / z
+    # normalised-image ellipse matrix N = J(p_c)·[e_x e_y]·D/2: rows (e_k,x − x̂ e_k,z), (e_k,y − ŷ e_k,z)
+    N = np.empty((len(z), 2, 2))
+    N[:, 0, 0] = half * (e[0, 0] - xn * e[0, 2])
+    N[:, 0, 1] = half * (e[1, 0] - xn * e[1, 2])
+    N[:, 1, 0] = half * (e[0, 1] - yn * e[0, 2])
+    N[:, 1, 1] = half * (e[1, 1] - yn * e[1, 2])
+    A = J_pix @ N  # into pixels through the lens
+    a, b, c, d = A[:, 0, 0], A[:, 0, 1], A[:, 1, 0], A[:, 1, 1]
+    det = np.abs(a * d - b * c)
+    if model == "area_equivalent":
+        return 2.0 * np.sqrt(det)
+    # σ1 = √((‖A‖_F² + √(‖A‖_F⁴ − 4 det²)) / 2)
+    fro2 = a * a + b * b + c * c + d * d
+    return 2.0 * np.sqrt(0.5 * (fro2 + np.sqrt(np.maximum(fro2 * fro2 - 4.0 * det * det, 0.0))))
+
+
+def _led_terms(
+    params: np.ndarray, data: _Data, idx: np.ndarray, camera: CameraIntrinsics
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centre errors (px, (n, 2)), diameter errors (px, (n,)) and depths (m, (n,)) at ``params``."""
+    R = _R_world_cam(params, camera)
+    # p_cam = R_world_camᵀ (P − t)  (geometry.project_points)
+    p_c = (data.P_world_m[idx] - params[:3]) @ R
+    depth = p_c[:, 2]
+    z = np.maximum(depth, MIN_DEPTH_M)  # guard: an LED behind the camera gets a huge, finite error
+    # pinhole: (x, y) = (X/Z, Y/Z); residual in pixels = J_pix · Δ(x, y) (linearised lens model)
+    xy_pred = p_c[:, :2] / z[:, None]
+    centre_err = np.einsum("nij,nj->ni", data.J_pix[idx], xy_pred - data.xy_norm[idx])
+    # apparent diameter of the horizontal disc (major axis or area-equivalent, _disc_diameter_px)
+    p_safe = np.column_stack([p_c[:, :2], z])
+    d_pred = _disc_diameter_px(p_safe, R, data.D_m[idx], data.J_pix[idx], data.diameter_model)
+    diam_err = d_pred - data.d_px[idx]
+    return centre_err, diam_err, depth
+
+
+def _residuals(
+    params: np.ndarray,
+    data: _Data,
+    idx: np.ndarray,
+    camera: CameraIntrinsics,
+    imu: ImuAttitude | None,
+    use_heading: bool,
+    s: _Settings,
+) -> np.ndarray:
+    centre_err, diam_err, _ = _led_terms(params, data, idx, camera)
+    parts = [centre_err.ravel() / s.pixel_sigma_px, diam_err / s.diameter_sigma_px]
+    if imu is not None:
+        # IMU gravity prior: (θ − θ_imu)/σ_tilt, (φ − φ_imu)/σ_tilt
+        parts.append(
+            np.array(
+                [
+                    _wrap_rad(params[4] - math.radians(imu.pitch_deg)),
+                    _wrap_rad(params[5] - math.radians(imu.roll_deg)),
+                ]
+            )
+            / s.tilt_sigma_rad
+        )
+        if use_heading and imu.heading_deg is not None:
+            # magnetic heading prior: (ψ − ψ_imu)/σ_heading
+            parts.append(np.array([_wrap_rad(params[3] - math.radians(imu.heading_deg))]) / s.heading_sigma_rad)
+    return np.concatenate(parts)
+
+
+def _params_from_R_t(R_world_cam: np.ndarray, t_world_cam_m: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:
+    # R_world_device = R_world_cam · R_device_camᵀ, then the inverse of Rz(−ψ)Rx(θ)Ry(φ)
+    heading, pitch, roll = geometry.attitude_from_R_world_device(R_world_cam @ camera.R_device_cam.T)
+    return np.array([*t_world_cam_m, math.radians(heading), math.radians(pitch), math.radians(roll)])
+
+
+def _start_single(data: _Data, i: int, camera: CameraIntrinsics, imu: ImuAttitude) -> np.ndarray | str:
+    """Closed-form 1-LED start: IMU attitude + bearing + range from the diameter."""
+    assert imu.heading_deg is not None
+    R = imu.R_world_device() @ camera.R_device_cam
+    ray = np.array([data.xy_norm[i, 0], data.xy_norm[i, 1], 1.0])
+    b = ray / np.linalg.norm(ray)  # unit bearing in the camera frame
+    b_world = R @ b  # physics-reference §3.2 step 2: b = R·K⁻¹·[u, v, 1]ᵀ
+    if b_world[2] <= 0:
+        return f"LED {data.ids[i]} is not above the camera for the IMU attitude (its ray points down)"
+    # the diameter model scales as 1/range along a fixed ray: d(r·b) = d(b)/r  →  r = d(b)/d_observed
+    d_unit = float(_disc_diameter_px(b[None], R, data.D_m[i : i + 1], data.J_pix[i : i + 1], data.diameter_model)[0])
+    r_m = d_unit / data.d_px[i]
+    # physics-reference §3.2 step 3: p = p_LED − r·b_world
+    t = data.P_world_m[i] - r_m * b_world
+    return np.array([*t, math.radians(imu.heading_deg), math.radians(imu.pitch_deg), math.radians(imu.roll_deg)])
+
+
+def _start_pair(data: _Data, i: int, j: int, camera: CameraIntrinsics, imu: ImuAttitude) -> np.ndarray | str:
+    """Closed-form 2-LED start with the IMU tilt: height from the baseline length, heading from its direction."""
+    R_level = geometry.rot_x(math.radians(imu.pitch_deg)) @ geometry.rot_y(math.radians(imu.roll_deg))
+    R_level = R_level @ camera.R_device_cam  # = Rz(ψ)·R_world_cam: venue axes up to the unknown heading
+    w = np.column_stack([data.xy_norm[[i, j]], np.ones(2)]) @ R_level.T  # levelled rays (2, 3)
+    if np.any(w[:, 2] <= 1e-6):
+        return f"LEDs {data.ids[i]}, {data.ids[j]}: a ray points at or below the horizon for the IMU tilt"
+    m = w[:, :2] / w[:, 2:3]  # horizontal offset per metre of height, (2, 2)
+    dm = m[1] - m[0]
+    if np.linalg.norm(dm) * camera.f_px < MIN_SEPARATION_PX:
+        return f"degenerate geometry: LEDs {data.ids[i]} and {data.ids[j]} project to the same pixel"
+    P_a, P_b = data.P_world_m[i], data.P_world_m[j]
+    L = float(np.hypot(*(P_b[:2] - P_a[:2])))
+    if L < 1e-3:
+        return f"degenerate geometry: LEDs {data.ids[i]} and {data.ids[j]} share a horizontal position"
+    dz = float(P_b[2] - P_a[2])
+    # |h_A·(m_B − m_A) + Δz·m_B|² = L²  with h_B = h_A + Δz  →  a h² + b h + c = 0
+    a = float(dm @ dm)
+    bq = 2.0 * dz * float(dm @ m[1])
+    c = dz * dz * float(m[1] @ m[1]) - L * L
+    disc = bq * bq - 4 * a * c
+    if disc < 0:
+        return f"LEDs {data.ids[i]}, {data.ids[j]}: no camera height fits their separation"
+    roots = [(-bq + sgn * math.sqrt(disc)) / (2 * a) for sgn in (1.0, -1.0)]
+    roots = [h for h in roots if h > MIN_DEPTH_M and h + dz > MIN_DEPTH_M]
+    if not roots:
+        return f"LEDs {data.ids[i]}, {data.ids[j]}: the fitting camera height puts an LED behind the camera"
+    # prefer the root whose range matches the apparent diameters (only matters when LED heights differ)
+    d_ref = camera.f_px * data.D_m[i] / (data.d_px[i] / data.mag[i])
+    h_a = min(roots, key=lambda h: abs(h * math.sqrt(1 + m[0] @ m[0]) - d_ref))
+    h_b = h_a + dz
+    q = h_b * m[1] - h_a * m[0]  # levelled image baseline (m)
+    # heading: Rz(−ψ) turns q onto the venue baseline, so −ψ = angle(P_B − P_A) − angle(q)
+    psi = -(math.atan2(P_b[1] - P_a[1], P_b[0] - P_a[0]) - math.atan2(q[1], q[0]))
+    Rz = geometry.rot_z(-psi)[:2, :2]
+    # P_i − t = h_i·(Rz(−ψ) m_i, 1); average the two estimates of t
+    t_a = np.array([*(P_a[:2] - h_a * (Rz @ m[0])), P_a[2] - h_a])
+    t_b = np.array([*(P_b[:2] - h_b * (Rz @ m[1])), P_b[2] - h_b])
+    t = 0.5 * (t_a + t_b)
+    return np.array([*t, float(_wrap_rad(psi)), math.radians(imu.pitch_deg), math.radians(imu.roll_deg)])
+
+
+def _start_pnp(data: _Data, idx: np.ndarray, camera: CameraIntrinsics) -> list[np.ndarray]:
+    """PnP starts on undistorted normalised centres (K = I), every solution OpenCV offers.
+
+    3 points: all P3P (AP3P) solutions — up to 4, the IMU priors / diameters pick one later.
+    ≥ 4 points: SQPnP (globally optimal) plus both IPPE solutions (ceiling LEDs are coplanar;
+    physics-reference §3.3).
+    """
+    obj = data.P_world_m[idx].reshape(-1, 1, 3).astype(np.float64)
+    img = data.xy_norm[idx].reshape(-1, 1, 2).astype(np.float64)
+    K = np.eye(3)
+    rvecs: list[np.ndarray] = []
+    tvecs: list[np.ndarray] = []
+    calls = (
+        [lambda: cv2.solveP3P(obj, img, K, None, flags=cv2.SOLVEPNP_AP3P)]
+        if len(idx) == 3
+        else [
+            lambda: cv2.solvePnPGeneric(obj, img, K, None, flags=cv2.SOLVEPNP_SQPNP)[:3],
+            lambda: cv2.solvePnPGeneric(obj, img, K, None, flags=cv2.SOLVEPNP_IPPE)[:3],
+        ]
+    )
+    for call in calls:
+        try:
+            count, rs, ts = call()
+        except cv2.error:
+            continue
+        for k in range(int(count)):
+            rvecs.append(np.asarray(rs[k], dtype=float).reshape(3))
+            tvecs.append(np.asarray(ts[k], dtype=float).reshape(3))
+    starts = []
+    for rvec, tvec in zip(rvecs, tvecs):
+        R_cam_world, _ = cv2.Rodrigues(rvec)
+        R_world_cam = R_cam_world.T
+        # p_cam = R_cw p_world + t  →  camera centre t_world_cam = −R_cwᵀ t
+        t_world_cam = -R_world_cam @ tvec
+        if np.all(np.isfinite(t_world_cam)) and np.all(np.isfinite(R_world_cam)):
+            starts.append(_params_from_R_t(R_world_cam, t_world_cam, camera))
+    return starts
+
+
+def _refine(params0, data, idx, camera, imu, use_heading, s):
+    return least_squares(
+        _residuals,
+        params0,
+        args=(data, idx, camera, imu, use_heading, s),
+        method="lm",
+        x_scale=np.array([0.1, 0.1, 0.1, 0.01, 0.01, 0.01]),
+        max_nfev=400,
+    )
+
+
+def _consensus(params, data, camera, s) -> tuple[np.ndarray, np.ndarray]:
+    """Per-LED centre error (px, (N,)) and inlier mask (error ≤ threshold, LED in front) at ``params``."""
+    all_idx = np.arange(len(data.ids))
+    centre_err, _, depth = _led_terms(params, data, all_idx, camera)
+    err_px = np.linalg.norm(centre_err, axis=1)
+    err_px = np.where(depth > MIN_DEPTH_M, err_px, np.inf)
+    return err_px, err_px <= s.outlier_threshold_px
+
+
+def _msac_cost(params, data, camera, imu, use_heading, s) -> tuple[float, np.ndarray]:
+    """Truncated (MSAC) cost of a hypothesis over all LEDs, and its inlier indices.
+
+    Each LED costs its whitened centre + diameter error², capped at (threshold/σ_px)² — what an
+    outlier costs — so a pose that explains every LED only by breaking the IMU priors (a 35° tilt
+    "fitting" a mis-identified LED) loses to one that sets that LED aside.
+    """
+    all_idx = np.arange(len(data.ids))
+    centre_err, diam_err, depth = _led_terms(params, data, all_idx, camera)
+    err_px = np.where(depth > MIN_DEPTH_M, np.linalg.norm(centre_err, axis=1), np.inf)
+    per_led = (err_px / s.pixel_sigma_px) ** 2 + (diam_err / s.diameter_sigma_px) ** 2
+    cap = (s.outlier_threshold_px / s.pixel_sigma_px) ** 2
+    inlier = err_px <= s.outlier_threshold_px
+    per_led = np.where(inlier, np.minimum(per_led, cap), cap)
+    prior = _residuals(params, data, all_idx[:0], camera, imu, use_heading, s)  # priors only
+    return float(per_led.sum() + prior @ prior), np.flatnonzero(inlier)
+
+
+def _fail(reason: str, **kw) -> PoseEstimate:
+    return PoseEstimate(success=False, method=METHOD, reason=reason, **kw)
+
+
+def _check_settings(**values: float) -> None:
+    for name, value in values.items():
+        try:
+            number = float(value)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{name} must be a positive number") from exc
+        if not math.isfinite(number) or number <= 0:
+            raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+
+
+def solve_pose(
+    observations: Sequence[LedObservation],
+    camera: CameraIntrinsics,
+    imu: ImuAttitude | None,
+    *,
+    pixel_sigma_px: float = 1.0,
+    diameter_sigma_px: float = 1.0,
+    heading_sigma_deg: float = 3.0,
+    tilt_sigma_deg: float = 0.5,
+    outlier_threshold_px: float = 10.0,
+    diameter_model: Literal["major_axis", "area_equivalent"] = "major_axis",
+) -> PoseEstimate:
+    """Camera pose from every decoded LED: pinhole + undistortion, IMU tilt/heading as priors.
+
+    Parameters
+    ----------
+    observations : sequence of LedObservation, length N ≥ 0
+        Decoded LEDs: distorted pixel centre (u, v), apparent (area-equivalent) diameter px, venue
+        position (3,) m of a horizontal, downward-facing disc of diameter ``diameter_m``.
+    camera : CameraIntrinsics
+        Intrinsics, distortion and camera-in-device rotation.
+    imu : ImuAttitude or None
+        Gravity tilt (pitch, roll) and, optionally, the magnetic heading (degrees). Needed for N ≤ 2.
+    pixel_sigma_px : float
+        1-σ noise of an LED centre per image axis (px).
+    diameter_sigma_px : float
+        1-σ noise of an apparent diameter (px).
+    heading_sigma_deg, tilt_sigma_deg : float
+        1-σ errors of the IMU heading and of pitch/roll (degrees).
+    outlier_threshold_px : float
+        Centre reprojection error (px) above which an LED is set aside as inconsistent with the others
+        (N ≥ 3). The default 10 px is ≈ 10 σ of the centre noise yet far below the hundreds of pixels a
+        wrong identity (an LED ≥ 0.6 m away) produces at these ranges.
+    diameter_model : {"major_axis", "area_equivalent"}
+        How ``diameter_px`` was measured: the major axis of the fitted ellipse (what
+        :mod:`app.algorithms.camera.detect` reports) or √(4·area/π).
+
+    Returns
+    -------
+    PoseEstimate
+        ``method="pose"``: camera centre (3,) m, ``R_world_cam`` (3, 3), device ``heading_deg``
+        (from the LEDs when N ≥ 2), ``covariance_m2`` (3, 3) position block of (Jᵀ W J)⁻¹,
+        ``residual_px`` RMS pixel reprojection error over the LEDs used, ``used_led_ids``,
+        ``rejected`` (id → reason). ``reason`` on success carries notes (e.g. a dropped heading prior).
+        ``success=False`` with a reason for: no LED, one LED without a heading, two LEDs without IMU
+        tilt, degenerate geometry, an LED behind the camera, no consistent subset, no convergence.
+
+    Raises
+    ------
+    ValueError
+        On malformed input (wrong types or shapes, NaN/inf, non-positive sigmas or diameters).
+    """
+    if isinstance(observations, (str, bytes)) or not isinstance(observations, Sequence):
+        raise ValueError("observations must be a sequence of LedObservation")
+    for k, obs in enumerate(observations):
+        validate_observation(obs, f"observations[{k}]")
+    validate_camera(camera, "camera")
+    validate_imu(imu, "imu")
+    if diameter_model not in DIAMETER_MODELS:
+        raise ValueError(f"diameter_model must be one of {DIAMETER_MODELS}, got {diameter_model!r}")
+    _check_settings(
+        pixel_sigma_px=pixel_sigma_px,
+        diameter_sigma_px=diameter_sigma_px,
+        heading_sigma_deg=heading_sigma_deg,
+        tilt_sigma_deg=tilt_sigma_deg,
+        outlier_threshold_px=outlier_threshold_px,
+    )
+    s = _Settings(
+        float(pixel_sigma_px),
+        float(diameter_sigma_px),
+        math.radians(heading_sigma_deg),
+        math.radians(tilt_sigma_deg),
+        float(outlier_threshold_px),
+    )
+    n = len(observations)
+    if n == 0:
+        return _fail("no decoded LED in the frame")
+    data = _prepare(observations, camera, diameter_model)
+    has_heading = imu is not None and imu.heading_deg is not None
+    notes: list[str] = []
+    rejected: dict[int, str] = {}
+
+    if n == 1:
+        if imu is None or not has_heading:
+            return _fail("one LED needs the IMU tilt and heading", used_led_ids=data.ids)
+        start = _start_single(data, 0, camera, imu)
+        if isinstance(start, str):
+            return _fail(start, used_led_ids=data.ids)
+        idx = np.array([0])
+        use_heading = True
+        params0 = start
+    elif n == 2:
+        if imu is None:
+            return _fail("two LEDs need the IMU tilt (pitch and roll)", used_led_ids=data.ids)
+        start = _start_pair(data, 0, 1, camera, imu)
+        if isinstance(start, str):
+            return _fail(start, used_led_ids=data.ids)
+        idx = np.array([0, 1])
+        use_heading = _heading_consistent(start, imu, notes)
+        params0 = start
+    else:
+        picked = _best_hypothesis(data, camera, imu, s, notes)
+        if isinstance(picked, str):
+            return _fail(picked, used_led_ids=data.ids)
+        params0, idx, use_heading = picked
+
+    # Gauss–Newton/LM on the whitened reprojection + diameter + IMU-prior residuals. With N ≥ 3:
+    # re-derive the consensus at the refined pose, then drop the worst LED while one used LED still
+    # misses by more than the threshold (keeping at least two).
+    def used_ids(ix: np.ndarray) -> tuple[int, ...]:
+        return tuple(data.ids[i] for i in ix)
+
+    sol_idx = None
+    for _ in range(2 * n + 2):
+        sol = _refine(params0, data, idx, camera, imu, use_heading, s)
+        sol_idx = idx
+        if sol.status <= 0 or not np.all(np.isfinite(sol.x)):
+            return _fail(f"no convergence ({sol.message})", used_led_ids=used_ids(idx))
+        if n < 3:
+            break
+        err_px, inlier = _consensus(sol.x, data, camera, s)
+        new_idx = np.flatnonzero(inlier)
+        if len(new_idx) < 2 or np.all(np.isin(new_idx, idx)):
+            # no LED to re-admit: drop the worst used one if it is out of tolerance
+            worst = idx[int(np.argmax(err_px[idx]))]
+            if err_px[worst] <= s.outlier_threshold_px or len(idx) <= 2:
+                break
+            new_idx = idx[idx != worst]
+        if np.array_equal(new_idx, idx):
+            break
+        idx, params0 = new_idx, sol.x
+    if not np.array_equal(sol_idx, idx):  # the loop ran out after changing the consensus
+        sol = _refine(params0, data, idx, camera, imu, use_heading, s)
+        if sol.status <= 0 or not np.all(np.isfinite(sol.x)):
+            return _fail(f"no convergence ({sol.message})", used_led_ids=used_ids(idx))
+    params = sol.x
+    # goodness of fit: χ² = Σ r² of the whitened residuals over dof = residuals − 6 unknowns; a
+    # mean beyond (threshold/σ)² per dof means no pose explains the LEDs (e.g. one of two LEDs
+    # mis-identified: its separation and its apparent diameters then imply different ranges)
+    dof = sol.fun.size - params.size
+    chi2 = float(sol.fun @ sol.fun)
+    if dof > 0 and chi2 / dof > (s.outlier_threshold_px / s.pixel_sigma_px) ** 2:
+        return _fail(
+            f"observations inconsistent with any pose (χ²/dof = {chi2 / dof:.3g}): a mis-identified LED?",
+            used_led_ids=used_ids(idx),
+        )
+
+    _, _, depth = _led_terms(params, data, idx, camera)
+    if np.any(depth <= MIN_DEPTH_M):
+        behind = [data.ids[i] for i, dep in zip(idx, depth) if dep <= MIN_DEPTH_M]
+        return _fail(f"LED(s) {behind} behind the camera at the solved pose", used_led_ids=used_ids(idx))
+    if n >= 3:
+        err_px, _ = _consensus(params, data, camera, s)
+        for i in range(n):
+            if i not in idx:
+                rejected[data.ids[i]] = (
+                    f"reprojection residual {err_px[i]:.1f} px > {s.outlier_threshold_px:g} px: "
+                    "its decoded identity disagrees with the other LEDs' geometry"
+                )
+
+    J = sol.jac
+    info = J.T @ J  # Jᵀ W J (residuals are already whitened)
+    cond = np.linalg.cond(info)
+    if not np.isfinite(cond) or cond > MAX_CONDITION:
+        return _fail(
+            f"degenerate geometry: information matrix is singular (condition {cond:.2g})",
+            used_led_ids=used_ids(idx),
+            rejected=rejected,
+        )
+    covariance = np.linalg.inv(info)
+    cov_pos = 0.5 * (covariance[:3, :3] + covariance[:3, :3].T)
+
+    R_world_cam = _R_world_cam(params, camera)
+    t_world_cam_m = params[:3].copy()
+    pixels, _ = geometry.project_points(data.P_world_m[idx], R_world_cam, t_world_cam_m, camera.K, camera.distortion)
+    residual_px = float(np.sqrt(np.mean(np.sum((pixels - data.uv_px[idx]) ** 2, axis=1))))
+    return PoseEstimate(
+        success=True,
+        method=METHOD,
+        reason="; ".join(notes) if notes else None,
+        position_world_m=t_world_cam_m,
+        R_world_cam=R_world_cam,
+        # device heading via R_world_device = R_world_cam · R_device_camᵀ
+        heading_deg=geometry.heading_of_device(R_world_cam @ camera.R_device_cam.T),
+        covariance_m2=cov_pos,
+        residual_px=residual_px,
+        used_led_ids=used_ids(idx),
+        rejected=rejected,
+    )
+
+
+def _heading_consistent(params: np.ndarray, imu: ImuAttitude, notes: list[str]) -> bool:
+    """Whether to keep the magnetic heading prior given an LED-derived start (Paper B §2.6, C = 50°)."""
+    if imu.heading_deg is None:
+        return False
+    diff = abs(geometry.angle_diff_deg(math.degrees(params[3]), imu.heading_deg))
+    if diff > HEADING_CONSISTENCY_DEG:
+        notes.append(
+            f"magnetic heading prior dropped: {diff:.0f}° from the LED geometry (> {HEADING_CONSISTENCY_DEG:g}°)"
+        )
+        return False
+    return True
+
+
+def _best_hypothesis(
+    data: _Data, camera: CameraIntrinsics, imu: ImuAttitude | None, s: _Settings, notes: list[str]
+) -> tuple[np.ndarray, np.ndarray, bool] | str:
+    """Consensus over LED pairs (with IMU tilt) and SQPnP subsets; returns (start, inlier idx, use_heading)."""
+    n = len(data.ids)
+    all_idx = np.arange(n)
+    starts: list[np.ndarray] = []
+    failures: list[str] = []
+    if imu is not None:
+        for i, j in itertools.combinations(range(n), 2):
+            start = _start_pair(data, i, j, camera, imu)
+            if isinstance(start, str):
+                failures.append(start)
+            else:
+                starts.append(start)
+    subsets = [all_idx] + ([np.delete(all_idx, k) for k in range(n)] if n >= 4 else [])
+    for subset in subsets:
+        starts.extend(_start_pnp(data, subset, camera))
+    if not starts:
+        return "degenerate geometry: no LED pair or subset gives a pose" + (f" ({failures[0]})" if failures else "")
+
+    best = None
+    for start in starts:
+        use_heading = imu is not None and imu.heading_deg is not None
+        if use_heading:
+            diff = abs(geometry.angle_diff_deg(math.degrees(start[3]), imu.heading_deg))
+            use_heading = diff <= HEADING_CONSISTENCY_DEG
+        cost, idx = _msac_cost(start, data, camera, imu, use_heading, s)
+        if len(idx) < 2:
+            continue
+        if best is None or cost < best[0]:
+            best = (cost, start, idx)
+    if best is None:
+        return "no two LEDs agree on a pose (every hypothesis leaves fewer than 2 consistent LEDs)"
+    _, start, idx = best
+    use_heading = _heading_consistent(start, imu, notes) if imu is not None else False
+    return start, idx, use_heading
+
+
+__all__ = ["solve_pose", "METHOD", "HEADING_CONSISTENCY_DEG", "DIAMETER_MODELS"]

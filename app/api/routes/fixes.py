@@ -1,0 +1,71 @@
+"""Position fixes from receiver measurements."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, File, Form, UploadFile
+from fastapi.exceptions import RequestValidationError
+from pydantic import ValidationError
+
+from app.api.deps import DeviceKey, SessionDep, SettingsDep
+from app.api.schemas.camera_fixes import CameraFixRequest
+from app.api.schemas.fixes import FixRead
+from app.services import camera_fixes
+
+router = APIRouter(prefix="/venues/{venue_id}/fixes", tags=["fixes"])
+
+
+@router.post(
+    "/camera",
+    response_model=FixRead,
+    summary="Fix from a camera frame of rolling-shutter LED beacons",
+    description=(
+        "Multipart body: `frame` (JPEG, PNG, or raw 8-bit grey with `width_px`/`height_px` in params) and "
+        "`params`, a JSON object (`CameraFixRequest`). A frame in which nothing decodes is a 200 with "
+        "`position: null` and `no_fix_reason`."
+    ),
+)
+def camera_fix(
+    venue_id: int,
+    session: SessionDep,
+    settings: SettingsDep,
+    _key: DeviceKey,
+    frame: Annotated[UploadFile, File(description="The camera frame.")],
+    params: Annotated[str, Form(description="CameraFixRequest as JSON.")] = "{}",
+) -> FixRead:
+    try:
+        request = CameraFixRequest.model_validate_json(params)
+    except ValidationError as error:
+        raise RequestValidationError(
+            [{**e, "loc": ("body", "params", *e["loc"])} for e in error.errors(include_url=False)]
+        ) from error
+    frame_bytes = frame.file.read()
+    result = camera_fixes.locate_from_frame(
+        session, venue_id, frame_bytes, _to_params(request), max_pixels=settings.max_image_pixels
+    )
+    return FixRead.model_validate(result)
+
+
+def _to_params(request: CameraFixRequest) -> camera_fixes.CameraFixParams:
+    camera = None
+    if request.camera is not None:
+        c = request.camera
+        camera = camera_fixes.CameraSpec(
+            width_px=c.width_px, height_px=c.height_px, fx_px=c.fx_px, fy_px=c.fy_px, cx_px=c.cx_px,
+            cy_px=c.cy_px, distortion=tuple(c.distortion), row_time_s=c.row_time_us * 1e-6,
+            exposure_s=None if c.exposure_us is None else c.exposure_us * 1e-6,
+            R_device_cam=tuple(tuple(row) for row in c.R_device_cam), mirrored=c.mirrored,
+            readout_axis=c.readout_axis,
+        )  # fmt: skip
+    imu = None
+    if request.imu is not None:
+        imu = camera_fixes.ImuReading(
+            heading_deg=request.imu.heading_deg, pitch_deg=request.imu.pitch_deg, roll_deg=request.imu.roll_deg,
+            gravity=None if request.imu.gravity is None else tuple(request.imu.gravity),  # type: ignore[arg-type]
+        )  # fmt: skip
+    return camera_fixes.CameraFixParams(
+        camera_profile_id=request.camera_profile_id, camera=camera, imu=imu, decoder=request.decoder,
+        solver=request.solver, centre=request.centre, raw_width_px=request.width_px,
+        raw_height_px=request.height_px, device_id=request.device_id, timestamp=request.timestamp,
+    )  # fmt: skip

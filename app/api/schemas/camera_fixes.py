@@ -1,0 +1,79 @@
+"""Request of a camera fix: the JSON part that travels next to the frame in the multipart body."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from app.api.schemas.cameras import REAR_CAMERA_R_DEVICE_CAM
+from app.api.schemas.common import InputModel, RotationMatrix
+
+
+class InlineCamera(InputModel):
+    """A camera described in the request instead of by a stored profile."""
+
+    width_px: int = Field(ge=8, le=20_000)
+    height_px: int = Field(ge=8, le=20_000)
+    fx_px: float = Field(gt=0, le=1e6)
+    fy_px: float = Field(gt=0, le=1e6)
+    cx_px: float
+    cy_px: float
+    distortion: list[float] = Field(default_factory=list, max_length=14)
+    row_time_us: float = Field(gt=0, le=1000)
+    exposure_us: float | None = Field(None, gt=0, le=1e6)
+    readout_axis: Literal["rows", "columns"] = "rows"
+    R_device_cam: RotationMatrix = Field(default_factory=lambda: [row[:] for row in REAR_CAMERA_R_DEVICE_CAM])
+    mirrored: bool = False
+
+
+class ImuReadingIn(InputModel):
+    """The phone's IMU at capture.
+
+    ``heading_deg`` is the compass heading of the device's top edge, clockwise from magnetic north (the
+    venue's ``y_axis_azimuth_deg`` turns it into venue heading). Tilt is either ``pitch_deg`` +
+    ``roll_deg`` (README conventions) or a ``gravity`` vector: the accelerometer's reading at rest in the
+    device frame ((0, 0, 9.81) for a phone lying flat, screen up).
+    """
+
+    heading_deg: float | None = Field(None, ge=-360, le=720)
+    pitch_deg: float | None = Field(None, ge=-90, le=90)
+    roll_deg: float | None = Field(None, ge=-180, le=180)
+    gravity: list[float] | None = Field(None, min_length=3, max_length=3)
+
+    @model_validator(mode="after")
+    def _one_tilt(self) -> ImuReadingIn:
+        if self.gravity is not None and (self.pitch_deg is not None or self.roll_deg is not None):
+            raise ValueError("give pitch_deg/roll_deg or gravity, not both")
+        if self.gravity is not None and sum(g * g for g in self.gravity) < 1e-6:
+            raise ValueError("gravity must not be the zero vector")
+        return self
+
+
+class CameraFixRequest(InputModel):
+    """The ``params`` part of ``POST /v1/venues/{venue_id}/fixes/camera``."""
+
+    camera_profile_id: int | None = Field(None, ge=1)
+    camera: InlineCamera | None = None
+    imu: ImuReadingIn | None = None
+    decoder: Literal["robust", "fwr", "classic"] = Field(
+        "robust", description="robust (ours, default), fwr (Paper A), classic (Paper A's baseline)."
+    )
+    solver: Literal["pose", "dual", "dual_legacy", "single"] = Field(
+        "pose",
+        description="pose (ours, default: pinhole + IMU, every LED), dual / single (Paper A), dual_legacy (±θ).",
+    )
+    centre: Literal["plain", "weighted"] = Field(
+        "plain", description="LED centre: region centroid, or Paper B's circularity-weighted centre."
+    )
+    width_px: int | None = Field(None, ge=1, le=20_000, description="Raw 8-bit grey frames only.")
+    height_px: int | None = Field(None, ge=1, le=20_000, description="Raw 8-bit grey frames only.")
+    device_id: str | None = Field(None, max_length=200)
+    timestamp: datetime | None = Field(None, description="Capture time; default: when the server received it.")
+
+    @model_validator(mode="after")
+    def _one_camera(self) -> CameraFixRequest:
+        if (self.camera_profile_id is None) == (self.camera is None):
+            raise ValueError("give exactly one of camera_profile_id and camera")
+        return self

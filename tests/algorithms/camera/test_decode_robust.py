@@ -1,0 +1,161 @@
+"""Round trips simulate → detect → decode_robust against ground truth (Paper A room and camera).
+
+Paper A setting: lamps Ø 0.20 m on a 2.65 m ceiling, phone 0.5–2.0 m below, exposure 100 µs, slot 80 µs,
+codebook = the room's ids 1–9. All frames are seeded.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from app.algorithms.beacons.waveform import extended_waveform, paper_a_waveform, tone_waveform
+from app.algorithms.camera.decode_classic import decode_classic
+from app.algorithms.camera.decode_fwr import decode_fwr
+from app.algorithms.camera.decode_robust import decode_robust
+from app.algorithms.camera.detect import detect_leds
+from app.algorithms.camera.results import LedBlob
+from app.simulation.camera import SimLed, SimOptions, paper_a_front_camera, simulate_frame
+from app.simulation.scenes import PAPER_A_CEILING_M, paper_a_room
+
+CAMERA_UP = np.eye(3)
+CAM = paper_a_front_camera()
+ROOM_CODEBOOK = [("manchester", i) for i in range(1, 10)]
+LED_XY = np.array([1.484, 1.578])
+
+
+def lamp(scheme: str, value: int) -> SimLed:
+    wave = {"manchester": paper_a_waveform, "manchester_ext": extended_waveform, "tone": tone_waveform}[scheme](value)
+    return SimLed(1, np.array([*LED_XY, PAPER_A_CEILING_M]), 0.20, wave, scheme, value)
+
+
+def frames(scheme: str, values: list[int], *, seed: int, options: SimOptions, exposure_s: float = 100e-6,
+           distances_m: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0)):
+    """Yield (true value, blob or None) for one frame per (value, distance), camera jittered ±0.15 m."""
+    rng = np.random.default_rng(seed)
+    cam = dataclasses.replace(CAM, exposure_s=exposure_s)
+    for i, value in enumerate(values):
+        d = distances_m[i % len(distances_m)]
+        t = np.array([*(LED_XY + rng.uniform(-0.15, 0.15, 2)), PAPER_A_CEILING_M - d])
+        frame = simulate_frame(cam, [lamp(scheme, value)], CAMERA_UP, t, options=options, rng=rng)
+        blobs = detect_leds(frame.image)
+        yield value, (blobs[0] if blobs else None)
+
+
+def rate(results: list[bool]) -> float:
+    return sum(results) / len(results)
+
+
+def robust(blob: LedBlob | None, codebook=ROOM_CODEBOOK, **kw):
+    assert blob is not None
+    return decode_robust(blob, row_time_s=CAM.row_time_s, codebook=codebook, **kw)
+
+
+def ids(n: int, seed: int) -> list[int]:
+    return [int(v) for v in np.random.default_rng(seed).integers(1, 10, n)]
+
+
+def test_no_blur_round_trip() -> None:
+    # ideal optics and sensor: every frame must decode (no noise source can excuse a miss)
+    out = [robust(b).value == v for v, b in frames("manchester", ids(12, 1), seed=11, options=SimOptions.ideal())]
+    assert rate(out) == 1.0
+
+
+def test_optical_blur_and_noise_round_trip() -> None:
+    opts = SimOptions(optical_blur_sigma_px=2.0)  # defocused; default noise, bloom and saturation
+    out = [robust(b).value == v for v, b in frames("manchester", ids(12, 2), seed=12, options=opts)]
+    # optical blur does not smear the stripes (each row integrates in its own window): expect all
+    assert rate(out) == 1.0
+
+
+def test_motion_blur_round_trip() -> None:
+    opts = SimOptions(camera_velocity_world_m_s=(0.5, 0.3, 0.0), motion_blur_px=8.0, motion_blur_angle_deg=90.0)
+    results = [robust(b) for _, b in frames("manchester", ids(12, 3), seed=13, options=opts, exposure_s=150e-6)]
+    truth = ids(12, 3)
+    ok = [r.value == v for r, v in zip(results, truth)]
+    # a walking user (0.5 m/s) with hand shake and a 150 µs exposure: ≥ 11 of 12 (measured 12/12)
+    assert rate(ok) >= 11 / 12
+    # whatever it does not decode it rejects: never a wrong id
+    assert all(r.value in (None, v) for r, v in zip(results, truth))
+
+
+def test_several_leds() -> None:
+    rng = np.random.default_rng(21)
+    leds = [SimLed(int(l.beacon_value), np.array([l.x_m, l.y_m, l.z_m]), l.diameter_m,
+                   paper_a_waveform(l.beacon_value), "manchester", l.beacon_value) for l in paper_a_room().leds]
+    frame = simulate_frame(CAM, leds, CAMERA_UP, np.array([1.9, 1.4, PAPER_A_CEILING_M - 2.0]),
+                           options=SimOptions(), rng=rng)
+    inside = [t for t in frame.leds if t.fully_inside]
+    assert len(inside) >= 2
+    blobs = detect_leds(frame.image)
+    for t in inside:
+        b = min(blobs, key=lambda b: np.hypot(b.centre_u_px - t.centre_px[0], b.centre_v_px - t.centre_px[1]))
+        assert robust(b).value == t.beacon_value
+
+
+def test_unknown_id_is_rejected() -> None:
+    # the lamps send ids that are not in the venue's codebook (1–9): robust must never return an id
+    for value, blob in frames("manchester", [77, 200, 13, 130], seed=31, options=SimOptions()):
+        r = robust(blob)
+        assert r.value is None and r.reason
+    for value, blob in frames("manchester_ext", [4242, 999], seed=32, options=SimOptions()):
+        r = robust(blob, codebook=[("manchester_ext", v) for v in (4241, 4243, 1000, 12345)])
+        assert r.value is None and r.reason
+
+
+def test_extended_ids_round_trip() -> None:
+    book = [("manchester_ext", v) for v in (17, 4242, 999, 31000, 65535)]
+    vals = [4242, 999, 31000, 65535]
+    out = [robust(b, codebook=book).value == v
+           for v, b in frames("manchester_ext", vals, seed=41, options=SimOptions(), distances_m=(0.5, 1.0, 1.5))]
+    assert rate(out) == 1.0
+
+
+def test_tone_round_trip_and_unknown_tone() -> None:
+    book = [("tone", f) for f in (2000, 2500, 3000, 3500, 4000)]
+    vals = [2000, 3000, 3500, 4000, 2500, 3000]
+    results = [robust(b, codebook=book) for _, b in frames("tone", vals, seed=51, options=SimOptions())]
+    assert [r.value for r in results] == vals
+    assert all(r.scheme == "tone" and 0.0 < r.confidence <= 1.0 for r in results)
+    # 5250 Hz is 31 % above the nearest codebook tone: rejected
+    for _, b in frames("tone", [5250], seed=52, options=SimOptions()):
+        r = robust(b, codebook=book)
+        assert r.value is None and "no codebook tone" in (r.reason or "")
+
+
+def test_evenly_lit_disc_is_rejected() -> None:
+    yy, xx = np.mgrid[0:60, 0:60]
+    mask = (xx - 30) ** 2 + (yy - 30) ** 2 <= 28**2
+    sub = np.where(mask, 200, 10).astype(np.uint8)
+    blob = LedBlob(30, 30, 56, 1.0, 30, 30, (0, 0, 60, 60), sub, mask)
+    r = robust(blob)
+    assert r.value is None and r.reason
+
+
+def test_malformed_parameters_raise() -> None:
+    yy, xx = np.mgrid[0:20, 0:20]
+    mask = (xx - 10) ** 2 + (yy - 10) ** 2 <= 81
+    blob = LedBlob(10, 10, 18, 1.0, 10, 10, (0, 0, 20, 20), np.full((20, 20), 100, np.uint8), mask)
+    with pytest.raises(ValueError, match="row_time_s"):
+        decode_robust(blob, row_time_s=0.0, codebook=ROOM_CODEBOOK)
+    with pytest.raises(ValueError, match="codebook"):
+        decode_robust(blob, row_time_s=15e-6, codebook=[])
+    with pytest.raises(ValueError, match="codebook"):
+        decode_robust(blob, row_time_s=15e-6, codebook=[("morse", 1)])
+
+
+def test_robust_beats_fwr_beats_classic_on_blurred_frames() -> None:
+    # blurred: motion (0.3 m/s, 6 px hand shake), defocus σ 1.5 px, exposure 120 µs, default sensor
+    opts = SimOptions(optical_blur_sigma_px=1.5, camera_velocity_world_m_s=(0.3, 0.0, 0.0), motion_blur_px=6.0,
+                      motion_blur_angle_deg=80.0)
+    truth = ids(16, 61)
+    got = list(frames("manchester", truth, seed=61, options=opts, exposure_s=120e-6,
+                      distances_m=(1.0, 1.25, 1.5, 1.75, 2.0)))
+    r_rob = rate([robust(b).value == v for v, b in got])
+    r_fwr = rate([decode_fwr(b, ids=range(1, 10)).value == v for v, b in got])
+    r_cls = rate([decode_classic(b).value == v for v, b in got])
+    print(f"decode rate on blurred frames: robust {r_rob:.2f}, fwr {r_fwr:.2f}, classic {r_cls:.2f}")
+    assert r_rob >= r_fwr >= r_cls
+    assert r_rob >= 0.9

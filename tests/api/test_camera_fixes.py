@@ -1,0 +1,197 @@
+"""POST /v1/venues/{id}/fixes/camera: simulated frames in, fixes compared with the simulator's truth."""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from app.algorithms import geometry
+from app.bench.camera import scene_leds
+from app.persistence.session import make_session_factory, session_scope
+from app.services.demo import load_demo
+from app.simulation.camera import SimOptions, hd_camera, simulate_frame
+from app.simulation.scenes import paper_a_room
+from tests.api.conftest import assert_problem
+from tests.conftest import Keys
+
+CAMERA = hd_camera()
+# 1.5 cm: the pose solver's fixes on these frames are sub-centimetre (bench: mean < 1 cm at ≥ 2 LEDs);
+# the margin covers detector bias at the 1080p scale. A wrong LED match would be off by ≥ 1 m.
+TOLERANCE_M = 0.015
+
+
+def profile_body(**changes: Any) -> dict[str, Any]:
+    return {
+        "name": "hd front", "width_px": CAMERA.width_px, "height_px": CAMERA.height_px,
+        "fx_px": float(CAMERA.K[0, 0]), "fy_px": float(CAMERA.K[1, 1]), "cx_px": float(CAMERA.K[0, 2]),
+        "cy_px": float(CAMERA.K[1, 2]), "distortion": [], "row_time_us": CAMERA.row_time_s * 1e6,
+        "exposure_us": CAMERA.exposure_s * 1e6, "R_device_cam": geometry.R_DEVICE_FRONT_CAMERA.tolist(),
+        **changes,
+    }  # fmt: skip
+
+
+@pytest.fixture
+def room(client: TestClient, keys: Keys, database) -> dict[str, Any]:
+    with session_scope(make_session_factory(database.engine)) as session:
+        load_demo(session, make_keys=False)
+    venues = client.get("/v1/venues", headers=keys.viewer).json()["items"]
+    venue = next(v for v in venues if v["name"] == "Paper A room")
+    profile = client.post("/v1/camera-profiles", json=profile_body(), headers=keys.admin)
+    assert profile.status_code == 201, profile.text
+    leds = client.get(f"/v1/venues/{venue['id']}/leds", headers=keys.viewer).json()["leds"]
+    return {"venue": venue, "profile": profile.json(), "leds": {l["beacon"]["value"]: l for l in leds}}
+
+
+def simulate(seed: int, position: tuple[float, float, float], heading_deg: float, pitch_deg: float = 0.0,
+             roll_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    rng = np.random.default_rng(seed)
+    sim_leds, _ = scene_leds(paper_a_room())
+    R_world_cam = geometry.R_world_device_from_attitude(heading_deg, pitch_deg, roll_deg) @ geometry.R_DEVICE_FRONT_CAMERA
+    frame = simulate_frame(CAMERA, sim_leds, R_world_cam, np.array(position), options=SimOptions(), rng=rng)
+    return frame.image, np.array(position)
+
+
+def post_frame(client: TestClient, keys: Keys, venue_id: int, data: bytes, params: dict[str, Any], *,
+               filename: str = "frame.png", headers: dict[str, str] | None = None) -> Any:  # fmt: skip
+    return client.post(
+        f"/v1/venues/{venue_id}/fixes/camera",
+        files={"frame": (filename, data, "application/octet-stream")},
+        data={"params": json.dumps(params)},
+        headers=headers or keys.device,
+    )
+
+
+def png(image: np.ndarray) -> bytes:
+    return cv2.imencode(".png", image)[1].tobytes()
+
+
+def compass(venue_heading_deg: float) -> float:
+    """The phone's compass reading for a venue heading (Paper A room: +y points south)."""
+    return geometry.wrap_deg(venue_heading_deg + paper_a_room().y_axis_azimuth_deg)
+
+
+def test_png_frame_gives_a_fix_at_the_true_position(client: TestClient, keys: Keys, room: dict) -> None:
+    image, truth = simulate(11, (1.2, 1.3, 1.1), heading_deg=30.0)
+    params = {"camera_profile_id": room["profile"]["id"], "imu": {"heading_deg": compass(31.0), "pitch_deg": 0, "roll_deg": 0}}
+    response = post_frame(client, keys, room["venue"]["id"], png(image), params)
+    assert response.status_code == 200, response.text
+    fix = response.json()
+    assert fix["no_fix_reason"] is None and fix["method"] == "pose" and fix["decoder"] == "robust"
+    position = np.array([fix["position"][k] for k in ("x_m", "y_m", "z_m")])
+    assert np.linalg.norm(position - truth) < TOLERANCE_M, (position, truth)
+    # heading comes from the LED geometry (≥ 2 LEDs), not the 1°-off compass: within 1°
+    assert abs(geometry.angle_diff_deg(fix["heading_deg"], 30.0)) < 1.0
+    used = [l for l in fix["leds"] if l["used"]]
+    assert len(used) >= 2 and all(l["led_id"] == room["leds"][l["beacon"]["value"]]["id"] for l in used)
+    assert fix["uncertainty"]["accuracy_m"] > 0 and set(fix["timings_ms"]) >= {"detect_ms", "solve_ms", "total_ms"}
+
+
+def test_jpeg_and_raw_frames(client: TestClient, keys: Keys, room: dict) -> None:
+    image, truth = simulate(12, (2.0, 1.6, 1.3), heading_deg=200.0)
+    base = {"camera_profile_id": room["profile"]["id"], "imu": {"heading_deg": compass(200.0), "gravity": [0, 0, 9.81]}}
+    jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
+    for data, extra in ((jpeg, {}), (image.tobytes(), {"width_px": image.shape[1], "height_px": image.shape[0]})):
+        fix = post_frame(client, keys, room["venue"]["id"], data, {**base, **extra}).json()
+        position = np.array([fix["position"][k] for k in ("x_m", "y_m", "z_m")])
+        assert np.linalg.norm(position - truth) < TOLERANCE_M, fix
+
+
+def test_paper_solvers_and_decoders_are_selectable(client: TestClient, keys: Keys, room: dict) -> None:
+    image, truth = simulate(13, (1.0, 1.0, 1.2), heading_deg=90.0)
+    for decoder in ("robust", "fwr", "classic"):
+        for solver in ("pose", "dual", "dual_legacy", "single"):
+            params = {"camera_profile_id": room["profile"]["id"], "decoder": decoder, "solver": solver,
+                      "imu": {"heading_deg": compass(90.0), "pitch_deg": 0, "roll_deg": 0}}  # fmt: skip
+            response = post_frame(client, keys, room["venue"]["id"], png(image), params)
+            assert response.status_code == 200, response.text
+            fix = response.json()
+            assert fix["method"] == solver and fix["decoder"] == decoder
+            if fix["position"] is not None:  # the paper methods are less accurate, but not wildly off
+                position = np.array([fix["position"][k] for k in ("x_m", "y_m")])
+                assert np.linalg.norm(position - truth[:2]) < 0.25, (decoder, solver, fix["position"])
+            else:
+                assert fix["no_fix_reason"]
+
+
+def test_mirrored_front_camera_frames(client: TestClient, keys: Keys, room: dict) -> None:
+    image, truth = simulate(14, (1.5, 2.0, 1.4), heading_deg=300.0)
+    mirrored = cv2.flip(image, 1)
+    profile = client.post("/v1/camera-profiles", json=profile_body(name="mirrored", mirrored=True), headers=keys.admin).json()
+    params = {"camera_profile_id": profile["id"], "imu": {"heading_deg": compass(300.0), "pitch_deg": 0, "roll_deg": 0}}
+    fix = post_frame(client, keys, room["venue"]["id"], png(mirrored), params).json()
+    position = np.array([fix["position"][k] for k in ("x_m", "y_m", "z_m")])
+    assert np.linalg.norm(position - truth) < TOLERANCE_M
+    # reported pixels are those of the uploaded (mirrored) frame: bright there
+    for led in fix["leds"]:
+        assert mirrored[int(round(led["pixel_v_px"])), int(round(led["pixel_u_px"]))] > 0
+
+
+def test_column_readout_sensor(client: TestClient, keys: Keys, room: dict) -> None:
+    """A sensor mounted sideways: the uploaded frame is the row-readout frame turned 90° anticlockwise."""
+    image, truth = simulate(15, (1.7, 1.1, 1.2), heading_deg=45.0)
+    uploaded = cv2.rotate(image, cv2.ROTATE_90_COUNTERCLOCKWISE)  # (u, v) → (v, W − 1 − u)
+    W = CAMERA.width_px
+    K = CAMERA.K
+    body = profile_body(
+        name="sideways", width_px=CAMERA.height_px, height_px=CAMERA.width_px, fx_px=float(K[1, 1]),
+        fy_px=float(K[0, 0]), cx_px=float(K[1, 2]), cy_px=float((W - 1) - K[0, 2]), readout_axis="columns",
+        R_device_cam=(geometry.R_DEVICE_FRONT_CAMERA @ geometry.rot_z(math.pi / 2)).round(12).tolist(),
+    )  # fmt: skip
+    profile = client.post("/v1/camera-profiles", json=body, headers=keys.admin)
+    assert profile.status_code == 201, profile.text
+    params = {"camera_profile_id": profile.json()["id"], "imu": {"heading_deg": compass(45.0), "pitch_deg": 0, "roll_deg": 0}}
+    fix = post_frame(client, keys, room["venue"]["id"], png(uploaded), params).json()
+    assert fix["position"] is not None, fix["no_fix_reason"]
+    position = np.array([fix["position"][k] for k in ("x_m", "y_m", "z_m")])
+    assert np.linalg.norm(position - truth) < TOLERANCE_M
+    assert abs(geometry.angle_diff_deg(fix["heading_deg"], 45.0)) < 1.0
+
+
+def test_inline_camera_and_tilted_phone(client: TestClient, keys: Keys, room: dict) -> None:
+    image, truth = simulate(16, (1.4, 1.5, 1.0), heading_deg=120.0, pitch_deg=6.0, roll_deg=-4.0)
+    inline = {k: v for k, v in profile_body().items() if k != "name"}
+    params = {"camera": inline, "imu": {"heading_deg": compass(120.0), "pitch_deg": 6.0, "roll_deg": -4.0}}
+    fix = post_frame(client, keys, room["venue"]["id"], png(image), params).json()
+    position = np.array([fix["position"][k] for k in ("x_m", "y_m", "z_m")])
+    assert np.linalg.norm(position - truth) < TOLERANCE_M
+
+
+def test_frame_without_leds_is_a_200_no_fix(client: TestClient, keys: Keys, room: dict) -> None:
+    dark = np.full((CAMERA.height_px, CAMERA.width_px), 20, np.uint8)
+    response = post_frame(client, keys, room["venue"]["id"], png(dark), {"camera_profile_id": room["profile"]["id"]})
+    assert response.status_code == 200
+    fix = response.json()
+    assert fix["position"] is None and "no LED" in fix["no_fix_reason"] and fix["leds"] == []
+
+
+def test_bad_frames_and_params_are_clear_4xx(client: TestClient, keys: Keys, room: dict) -> None:
+    venue_id, profile_id = room["venue"]["id"], room["profile"]["id"]
+    ok = {"camera_profile_id": profile_id}
+    assert_problem(post_frame(client, keys, venue_id, b"not an image at all", ok), 422, "neither JPEG nor PNG")
+    image, _ = simulate(17, (1.0, 1.0, 1.2), heading_deg=0.0)
+    broken_png = png(image)[:2000]
+    assert_problem(post_frame(client, keys, venue_id, broken_png, ok), 422, "could not be decoded")
+    # a PNG header claiming 100 000 × 100 000 pixels is refused before decoding
+    huge = b"\x89PNG\r\n\x1a\n" + b"\x00\x00\x00\rIHDR" + (100_000).to_bytes(4, "big") * 2 + b"\x08\x00\x00\x00\x00"
+    assert_problem(post_frame(client, keys, venue_id, huge, ok), 413, "pixels")
+    assert_problem(post_frame(client, keys, venue_id, b"\x00" * 100, {**ok, "width_px": 10, "height_px": 20}), 422, "bytes")
+    assert_problem(post_frame(client, keys, venue_id, png(image[:500, :500]), ok), 422, "aspect ratio")
+    nan_params = '{"camera_profile_id": %d, "imu": {"heading_deg": NaN, "pitch_deg": 0}}' % profile_id
+    response = client.post(
+        f"/v1/venues/{venue_id}/fixes/camera",
+        files={"frame": ("f.png", png(image), "image/png")}, data={"params": nan_params}, headers=keys.device,
+    )  # fmt: skip
+    assert_problem(response, 422)
+    assert_problem(post_frame(client, keys, venue_id, png(image), {"camera_profile_id": 999}), 404, "camera profile 999")
+    assert_problem(post_frame(client, keys, 999, png(image), ok), 404, "venue 999")
+    assert_problem(post_frame(client, keys, venue_id, png(image), {}), 422, "camera_profile_id")
+    assert_problem(post_frame(client, keys, venue_id, png(image), {**ok, "solver": "magic"}), 422)
+    assert_problem(post_frame(client, keys, venue_id, png(image), ok, headers=keys.viewer), 403)
+    no_frame = client.post(f"/v1/venues/{venue_id}/fixes/camera", data={"params": json.dumps(ok)}, headers=keys.device)
+    assert_problem(no_frame, 422)
