@@ -45,7 +45,7 @@ def solve_camera_fix(
     imu: ImuAttitude | None,
     *,
     method: Method = "pose",
-    **pose_options: float,
+    **pose_options: object,
 ) -> PoseEstimate:
     """Camera fix from the decoded LEDs of one frame.
 
@@ -64,7 +64,8 @@ def solve_camera_fix(
         reference [12] system itself had no single-LED mode; the fallback keeps the comparison fair).
         ``"single"``: the single-LED method on the most central LED whatever N.
     **pose_options
-        Keyword options forwarded to :func:`solve_pose` (sigmas, outlier threshold); only for "pose".
+        Keyword options forwarded to :func:`solve_pose` (sigmas, outlier threshold, diameter_model);
+        only for "pose".
 
     Returns
     -------
