@@ -3,9 +3,11 @@
 Coordinates are in our venue frame (right-handed, metres, z up, floor z = 0).
 
 * **Paper A** (Liu et al., JEIT 2022) gives its room with the origin at the north-west corner, x east
-  and y *south*. We keep its numbers unchanged — so its worked navigation example reads the same —
-  and state instead that the venue's +y axis points south: ``y_axis_azimuth_deg = 180``. With z up
-  the frame is right-handed.
+  and y *south* — with z up that frame is left-handed. We keep its numbers unchanged (so its worked
+  navigation example reads the same) in our right-handed frame and say the venue's +y axis points
+  south (``y_axis_azimuth_deg = 180``); then +x points *west*. Our room is the paper's mirror image:
+  no distance, position error or route length changes, only compass words do (a leg the paper calls
+  "east" is "west" here).
   The LED grid lines x = 0.465, 1.484 and y = 1.578 are the paper's (§6.4); the third column and the
   outer rows follow from its "neighbours about equally spaced" (spacing 1.019 m in x, 1.0 m in y).
 * **Paper B** (Sun et al., OPE 2020): a corridor, ceiling 3.1 m, Ø 7 cm downlights in pairs 0.6 m apart,
@@ -72,7 +74,7 @@ def paper_a_room() -> Scene:
         name="Paper A room",
         description=(
             "Liu et al. 2022 camera VLP testbed: 3x3 LED grid, CXA1512 lamps, 20 cm lampshades, 8-bit "
-            "Manchester beacons. +y points south (the paper's axes)."
+            "Manchester beacons. Paper A's coordinates kept: +y points south, so +x points west (a mirror image)."
         ),
         size_x_m=3.2,
         size_y_m=3.0,
