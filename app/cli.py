@@ -199,6 +199,18 @@ def bench_camera(
     camera.run(config, out)
 
 
+@bench_app.command("navigation")
+def bench_navigation(
+    routes: Annotated[int, typer.Option(help="Routes per network.")] = 500,
+    smoke: Annotated[bool, typer.Option("--smoke", help="A tiny run (CI smoke test).")] = False,
+    out: Annotated[Path, typer.Option(help="JSON output file.")] = Path("bench-results/navigation.json"),
+) -> None:
+    """Navigation: Paper A's grid planner vs our graph planner, and a 1,000-node corridor network."""
+    from app.bench import navigation
+
+    navigation.run(5 if smoke else routes, out)
+
+
 def render_openapi(spec: dict[str, object]) -> str:
     return json.dumps(spec, indent=2, sort_keys=True, ensure_ascii=False) + "\n"
 

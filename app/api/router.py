@@ -6,7 +6,7 @@ from typing import Any
 
 from fastapi import APIRouter
 
-from app.api.routes import cameras, controllers, fixes, leds, venues
+from app.api.routes import cameras, controllers, fixes, leds, navigation, venues
 from app.api.schemas.common import Problem
 
 _PROBLEM = {"model": Problem, "content": {"application/problem+json": {}}}
@@ -28,4 +28,5 @@ def build_api_router() -> APIRouter:
     api.include_router(cameras.profiles)
     api.include_router(cameras.rigs)
     api.include_router(fixes.router)
+    api.include_router(navigation.router)
     return api

@@ -33,6 +33,28 @@ taken; none within it → rejected as an unknown tone; two within it → ambiguo
 
 Confidence ∈ [0, 1]: score · min(1, margin / (2 · min_margin)) for the Manchester schemes (the
 correlation times how clearly it wins); for tones the correlation times 1 − |Δf| / tolerance.
+
+Implementation (speed; the decisions are those of the direct computation):
+
+* the coarse search of step 2 is a cross-correlation. With the phase grid φ_j = j·δ and a row time
+  t_row = M·δ (M = 4 when t_row ≤ slot; otherwise the grid is refined to the next divisor of t_row),
+  the template of phase j at row r is G[j + M·r] with G[i] = g(i·δ), g(t) = (1/T_exp) ∫_t^{t+T_exp} s.
+  So Σ_r G[j + M·r] x_r for all j at once is one FFT cross-correlation with x placed every M samples,
+  and the per-phase template sum and energy (for the Pearson normalisation) are running sums of G and
+  G² with stride M (contiguous rows) or the same correlation against the row indicator (rows with
+  gaps). The spectra and running sums of every codebook entry depend only on (codebook, slot time,
+  row time, exposure, FFT length) and are cached across calls (:func:`_coarse_bank`) — the venue's
+  codebook is the same for every frame;
+* the refinement evaluates the box filter for all its phases and exposures at once: g is piecewise
+  linear in t, with kinks at the slot edges a·τ and at a·τ − T_exp (mod P), so linear interpolation
+  between those knots (:func:`_box_knots`, cached) is exact; the closed form of :meth:`BeaconWaveform.mean_level`, vectorised over patterns (:func:`_mean_levels`),
+  gives the knots, the zero-exposure case and the tone templates;
+* bit-flip check: flipping bit i swaps its Manchester pair, which changes every window mean by
+  ±(Λ_i(r1) − Λ_i(r0)) / T_exp with Λ_i a tent over the pair's two slots — all flips scored at once;
+* the tone periodogram on its grid f_i = f_lo + i·Δf, Δf = 1 / (8 · span), is an FFT of length
+  8 · (rows spanned) of the demodulated profile;
+* a template whose variance is below 1e-12 per row (numerically flat; the sums above carry round-off
+  of ~1e-14 per row) correlates with nothing (−1).
 """
 
 from __future__ import annotations
@@ -40,12 +62,13 @@ from __future__ import annotations
 import math
 from collections.abc import Collection
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
+import scipy.fft
 from numpy.typing import NDArray
 
 from app.algorithms.beacons import manchester, tone
-from app.algorithms.beacons.waveform import BeaconWaveform
 from app.algorithms.camera.results import BeaconReading, LedBlob
 from app.algorithms.camera.stripes import mask_mean_profile
 
@@ -56,6 +79,12 @@ SCHEMES = ("manchester", "manchester_ext", "tone")
 EXPOSURE_GRID_SLOTS = (0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0)
 #: fewest usable rows for any decision
 MIN_ROWS = 8
+#: a template whose variance Σ (T − T̄)² is below this times the row count n is flat (levels are in
+#: [0, 1]; the round-off of the FFT and running sums is ~1e-14 · n): it correlates with nothing
+_FLAT_VAR_PER_ROW = 1e-12
+#: coarse template banks kept (one per codebook group × exposure × FFT length; ~0.6 MB for 9 entries
+#: at the largest FFT length of a 1080p blob)
+_BANK_CACHE_SIZE = 32
 
 
 @dataclass(frozen=True)
@@ -70,58 +99,291 @@ class _Match:
 
 
 def _pearson_rows(templates: FloatArray, profile_c: FloatArray, profile_norm: float) -> FloatArray:
-    """Pearson correlation of each template row (m, n) with a centred profile (n,), shape (m,)."""
-    tc = templates - templates.mean(axis=1, keepdims=True)
-    norms = np.linalg.norm(tc, axis=1)
-    # Pearson r = Σ (x − x̄)(y − ȳ) / (‖x − x̄‖ ‖y − ȳ‖); a flat template correlates with nothing
+    """Pearson correlation of each template (..., n) with a centred profile (n,), shape (...).
+
+    r = Σ (T − T̄)·x / (‖T − T̄‖ ‖x‖) with x the centred profile, from the sums Σ T·x, Σ T and Σ T²:
+    Σ (T − T̄)·x = Σ T·x − T̄·Σ x and ‖T − T̄‖² = Σ T² − (Σ T)² / n (levels are in [0, 1], so the
+    round-off is ~1e-16 · n). A flat template (variance ≤ ``_FLAT_VAR_PER_ROW`` · n) correlates with
+    nothing: −1.
+    """
+    n = templates.shape[-1]
+    s1 = templates.sum(axis=-1)
+    var = np.einsum("...i,...i->...", templates, templates) - s1 * s1 / n
+    num = templates @ profile_c - s1 * (float(profile_c.sum()) / n)
     with np.errstate(invalid="ignore", divide="ignore"):
-        r = (tc @ profile_c) / (norms * profile_norm)
-    return np.where(norms > 1e-9, r, -1.0)
+        r = num / (np.sqrt(np.maximum(var, 0.0)) * profile_norm)
+    return np.where(var > _FLAT_VAR_PER_ROW * n, r, -1.0)
 
 
-def _templates(wave: BeaconWaveform, phases_s: FloatArray, rows: FloatArray, row_time_s: float,
-               exposure_s: float) -> FloatArray:
-    """Expected row levels, shape (n_phase, n_rows): physics-reference §1.1 box filter at t_k."""
-    # t_k = φ + k · t_row; level_k = mean of s(t) over [t_k, t_k + T_exp]
-    t0 = phases_s[:, None] + rows[None, :] * row_time_s
-    return wave.mean_level(t0, t0 + exposure_s)
+def _mean_levels(slots: NDArray[np.int8], slot_time_s: float, t0_s: FloatArray,
+                 t1_s: FloatArray) -> FloatArray:
+    """Exact mean level of several slot patterns over the windows ``[t0_s, t1_s]``.
+
+    The closed form of :meth:`BeaconWaveform.mean_level` (physics-reference §1.1) vectorised over
+    patterns that share one slot count and slot time: a codebook group, or every bit-flip trial.
+
+    Parameters
+    ----------
+    slots : ndarray of shape (m, L), 0/1
+        One period of each pattern.
+    slot_time_s : float
+        Slot duration τ (s).
+    t0_s, t1_s : ndarray of shape (m or 1, ...)
+        Window starts and ends (s), broadcastable to each other; the leading axis is the pattern (length
+        1: the same windows for every pattern); ``t1_s ≥ t0_s``.
+
+    Returns
+    -------
+    ndarray of shape (m, ...), values in [0, 1]
+    """
+    s = np.asarray(slots, dtype=np.float64)
+    m, n_slots = s.shape
+    period = n_slots * slot_time_s
+    t0, t1 = np.broadcast_arrays(np.asarray(t0_s, dtype=np.float64), np.asarray(t1_s, dtype=np.float64))
+    # cumulative on-time at the slot boundaries, C_a = τ · Σ_{b<a} s_b, shape (m, L + 1)
+    cum = np.concatenate([np.zeros((m, 1)), np.cumsum(s, axis=1)], axis=1) * slot_time_s
+    pat = np.arange(m).reshape((m,) + (1,) * (t0.ndim - 1))
+    top = np.nextafter(period, 0.0)
+
+    def split(t: FloatArray) -> tuple[FloatArray, FloatArray, NDArray[np.intp]]:
+        # t = q·P + r, slot k = ⌊r / τ⌋; on-time since the period start F_P(r) = C_k + s_k · (r − k·τ)
+        q = np.floor(t / period)
+        r = np.clip(t - q * period, 0.0, top)
+        k = np.minimum((r / slot_time_s).astype(np.intp), n_slots - 1)
+        return q, cum[pat, k] + s[pat, k] * (r - k * slot_time_s), k
+
+    q0, f0, k0 = split(t0)
+    q1, f1, _ = split(t1)
+    # ∫_{t0}^{t1} s dt = (q1 − q0)·S + F_P(r1) − F_P(r0), S = on-time per period
+    on_s = (q1 - q0) * cum[:, -1].reshape(pat.shape) + (f1 - f0)
+    span = t1 - t0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # a zero-length window sees the instantaneous level at its start
+        mean = np.where(span > 0, on_s / np.where(span > 0, span, 1.0), s[pat, k0])
+    return np.clip(mean, 0.0, 1.0)
 
 
-def _best_phase(wave: BeaconWaveform, phases_s: FloatArray, rows: FloatArray, row_time_s: float,
-                exposure_s: float, pc: FloatArray, pn: float) -> tuple[float, float]:
-    r = _pearson_rows(_templates(wave, phases_s, rows, row_time_s, exposure_s), pc, pn)
-    k = int(np.argmax(r))
-    return float(r[k]), float(phases_s[k])
+@lru_cache(maxsize=1024)
+def _box_knots(slots_key: bytes, slot_time_s: float, exposure_s: float) -> tuple[FloatArray, FloatArray]:
+    """Knots (t, g(t)) over one period [0, P] of the box-filtered pattern g(t) = (1/E) ∫_t^{t+E} s.
+
+    F(t) = ∫_0^t s is piecewise linear with kinks at the slot boundaries a·τ, so g(t) = (F(t + E) − F(t)) / E
+    (E > 0) is piecewise linear with kinks at a·τ and at (a·τ − E) mod P: exact between its knots.
+    """
+    slots = np.frombuffer(slots_key, dtype=np.int8)
+    period = slots.size * slot_time_s
+    edges = np.arange(slots.size) * slot_time_s
+    t = np.unique(np.concatenate([edges, np.mod(edges - exposure_s, period), [0.0, period]]))
+    t = t[(t >= 0.0) & (t <= period)]
+    g = _mean_levels(slots[None, :], slot_time_s, t[None, :], t[None, :] + exposure_s)[0]
+    for arr in (t, g):
+        arr.setflags(write=False)
+    return t, g
 
 
-def _refine(wave: BeaconWaveform, phase_s: float, step_s: float, rows: FloatArray, row_time_s: float,
-            exposures_s: tuple[float, ...], pc: FloatArray, pn: float) -> tuple[float, float, float]:
-    """Finer phase grid (± 1 coarse step, step/8) over the exposure candidates: (score, phase, exposure)."""
-    fine = phase_s + np.linspace(-step_s, step_s, 17)
-    best = (-2.0, phase_s, exposures_s[0])
-    for e in exposures_s:
-        score, ph = _best_phase(wave, fine, rows, row_time_s, e, pc, pn)
-        if score > best[0]:
-            best = (score, ph, e)
-    return best
+def _box_levels(slots: NDArray[np.int8], slot_time_s: float, exposure_s: float,
+                t0_s: FloatArray) -> FloatArray:
+    """Mean level of one pattern over [t0, t0 + E] (any shape): linear interpolation between exact knots."""
+    if exposure_s <= 0.0:
+        # instantaneous samples: the level is a step function, no knots to interpolate between
+        t = np.asarray(t0_s, dtype=np.float64)
+        return _mean_levels(np.asarray(slots)[None, :], slot_time_s, t[None], t[None])[0]
+    knots_t, knots_g = _box_knots(np.asarray(slots, dtype=np.int8).tobytes(), slot_time_s, exposure_s)
+    period = knots_t[-1]
+    t = np.asarray(t0_s, dtype=np.float64)
+    # g is periodic: evaluate at r = t − ⌊t / P⌋·P (interp clamps a round-off r ∉ [0, P] to g(0) = g(P))
+    return np.interp(t - np.floor(t / period) * period, knots_t, knots_g)
 
 
 def _payload_bits(scheme: str, value: int, id_bits: int) -> NDArray[np.int8]:
+    return _payload_bits_cached(scheme, int(value), int(id_bits))
+
+
+@lru_cache(maxsize=4096)
+def _payload_bits_cached(scheme: str, value: int, id_bits: int) -> NDArray[np.int8]:
     if scheme == "manchester":
-        return manchester.int_to_bits(value, manchester.PAPER_A_DATA_BITS)
-    return manchester.extended_payload_bits(value, id_bits=id_bits)
+        bits = manchester.int_to_bits(value, manchester.PAPER_A_DATA_BITS)
+    else:
+        bits = manchester.extended_payload_bits(value, id_bits=id_bits)
+    bits = np.asarray(bits, dtype=np.int8)
+    bits.setflags(write=False)
+    return bits
+
+
+def _payload_offset(scheme: str) -> int:
+    """Index of the first Manchester slot: after the header (and the guard slot of ``manchester_ext``)."""
+    return manchester.HEADER_SLOTS + (0 if scheme == "manchester" else 1)
 
 
 def _slots_from_bits(scheme: str, bits: NDArray[np.int8]) -> NDArray[np.int8]:
-    header = np.ones(manchester.HEADER_SLOTS, dtype=np.int8)
-    tail = np.zeros(1, dtype=np.int8)
-    if scheme == "manchester":
-        return np.concatenate([header, manchester.manchester_encode(bits), tail])
-    return np.concatenate([header, np.zeros(1, np.int8), manchester.manchester_encode(bits), tail])
+    """Slot periods of payload bits, shape (..., L): header, [guard], Manchester(bits), tail."""
+    bits = np.asarray(bits, dtype=np.int8)
+    lead = bits.shape[:-1]
+    off = _payload_offset(scheme)
+    out = np.zeros(lead + (off + 2 * bits.shape[-1] + 1,), dtype=np.int8)
+    out[..., : manchester.HEADER_SLOTS] = 1
+    # Manchester (Paper A §6.1): bit b → slots (b, 1 − b); guard and tail slots stay 0
+    out[..., off : off + 2 * bits.shape[-1] : 2] = bits
+    out[..., off + 1 : off + 2 * bits.shape[-1] : 2] = 1 - bits
+    return out
 
 
+@lru_cache(maxsize=4096)
 def _slots_for(scheme: str, value: int, id_bits: int) -> NDArray[np.int8]:
-    return _slots_from_bits(scheme, _payload_bits(scheme, value, id_bits))
+    slots = _slots_from_bits(scheme, _payload_bits(scheme, value, id_bits))
+    slots.setflags(write=False)
+    return slots
+
+
+def _coarse_grid(slot_time_s: float, row_time_s: float) -> tuple[float, float, int]:
+    """(step δ of step 2, coarse phase step δ_c, rows-to-steps ratio M = t_row / δ_c, an integer).
+
+    δ = min(slot, row) / 4 as in the module docstring. When t_row ≤ slot, t_row = 4·δ exactly and
+    δ_c = δ; otherwise δ_c = t_row / ⌈t_row / δ⌉ ≤ δ (a grid at least as fine on which the row times fall).
+    """
+    step_s = min(slot_time_s, row_time_s) / 4.0
+    ratio = row_time_s / step_s
+    m_steps = int(round(ratio))
+    if abs(ratio - m_steps) > 1e-9 * ratio:
+        m_steps = int(math.ceil(ratio))
+    return step_s, row_time_s / m_steps, m_steps
+
+
+@dataclass(frozen=True)
+class _Bank:
+    """Coarse templates of one codebook group (one slot count) at one exposure, G[i] = g(i·δ_c), i < nfft."""
+
+    phases_s: FloatArray  #: (N,) coarse phases j·δ_c over one period
+    spec_g: NDArray[np.complex128]  #: (m, nfft//2 + 1) rfft of G − mean(G)
+    spec_g2: NDArray[np.complex128]  #: (m, nfft//2 + 1) rfft of (G − mean(G))²
+    cum_g: FloatArray  #: (m, M + nfft) stride-M running sums of G − mean(G), M leading zeros
+    cum_g2: FloatArray  #: (m, M + nfft) the same for (G − mean(G))²
+    slots: NDArray[np.int8]  #: (m, L)
+
+
+def _stride_cumsum(g: FloatArray, m_steps: int) -> FloatArray:
+    """C[i + M] = Σ_{l ≥ 0} g[i − l·M] (sum over the samples ≡ i mod M up to i), C[0:M] = 0."""
+    m, n = g.shape
+    k = -(-n // m_steps)
+    padded = np.zeros((m, k * m_steps))
+    padded[:, :n] = g
+    cum = np.cumsum(padded.reshape(m, k, m_steps), axis=1).reshape(m, -1)[:, :n]
+    return np.concatenate([np.zeros((m, m_steps)), cum], axis=1)
+
+
+@lru_cache(maxsize=_BANK_CACHE_SIZE)
+def _coarse_bank(group: tuple[tuple[str, int], ...], id_bits: int, slot_time_s: float, row_time_s: float,
+                 exposure_s: float, nfft: int) -> _Bank:
+    """Cached coarse templates G[i] = g(i·δ_c), i < nfft, of every entry of ``group`` (same scheme)."""
+    slots = np.stack([_slots_for(sc, v, id_bits) for sc, v in group])
+    _, step_c, m_steps = _coarse_grid(slot_time_s, row_time_s)
+    period = slots.shape[1] * slot_time_s
+    phases = np.arange(0.0, period, step_c)
+    t0 = (np.arange(nfft) * step_c)[None, :]
+    g = _mean_levels(slots, slot_time_s, t0, t0 + exposure_s)
+    # Pearson is offset-invariant: centring G keeps the energy sums free of cancellation
+    g -= g.mean(axis=1, keepdims=True)
+    bank = _Bank(phases, scipy.fft.rfft(g, axis=1), scipy.fft.rfft(g * g, axis=1), _stride_cumsum(g, m_steps),
+                 _stride_cumsum(g * g, m_steps), slots)
+    for arr in (bank.phases_s, bank.spec_g, bank.spec_g2, bank.cum_g, bank.cum_g2, bank.slots):
+        arr.setflags(write=False)
+    return bank
+
+
+def _fft_size(n: int) -> int:
+    """Smallest of 2^k, 1.25·2^k, 1.5·2^k (k ≥ 4) that is ≥ n: fast lengths, few distinct cached banks."""
+    base = 1 << max(4, int(math.ceil(math.log2(max(n, 1)))) - 1)
+    for size in (base, base * 5 // 4, base * 3 // 2, 2 * base):
+        if size >= n:
+            return size
+    return 2 * base
+
+
+def _coarse_scores(group: tuple[tuple[str, int], ...], id_bits: int, slot_time_s: float, row_time_s: float,
+                   exposure_s: float, row_idx: NDArray[np.intp], pc: FloatArray,
+                   pn: float) -> tuple[FloatArray, FloatArray, NDArray[np.int8]]:
+    """Pearson correlation of each entry of ``group`` at every coarse phase: (scores (m, N), phases, slots).
+
+    ``row_idx`` are the profile's rows relative to the first (0 … r_max, increasing).
+    """
+    _, step_c, m_steps = _coarse_grid(slot_time_s, row_time_s)
+    n_slots = _slots_for(*group[0], id_bits).size
+    n_phase = int(np.arange(0.0, n_slots * slot_time_s, step_c).size)
+    # samples of G used: j + M·r for j < N and r ≤ r_max
+    need = n_phase + m_steps * int(row_idx[-1])
+    nfft = _fft_size(need)
+    bank = _coarse_bank(group, id_bits, slot_time_s, row_time_s, exposure_s, nfft)
+    m = len(group)
+    n = pc.size
+    contiguous = int(row_idx[-1]) == n - 1
+    # the profile (and, for rows with gaps, the row indicator) placed every M samples
+    x = np.zeros((1 if contiguous else 2, nfft))
+    x[0, m_steps * row_idx] = pc
+    if not contiguous:
+        x[1, m_steps * row_idx] = 1.0
+    spec_x = np.conj(scipy.fft.rfft(x, axis=1))
+    # circular cross-correlation (G ⋆ x)[j] = Σ_i G[j + i] · x[i] = irfft(rfft(G) · conj(rfft(x)))[j]
+    if contiguous:
+        dot = scipy.fft.irfft(bank.spec_g * spec_x[0], nfft, axis=1)[:, :n_phase]
+        # Σ_{r<n} G[j + M·r] = C[j + M·n] − C[j] (stride-M running sums, M leading zeros)
+        lo, hi = slice(0, n_phase), slice(m_steps * n, m_steps * n + n_phase)
+        s1 = bank.cum_g[:, hi] - bank.cum_g[:, lo]
+        s2 = bank.cum_g2[:, hi] - bank.cum_g2[:, lo]
+    else:
+        prods = np.concatenate([bank.spec_g * spec_x[0], bank.spec_g * spec_x[1], bank.spec_g2 * spec_x[1]])
+        corr = scipy.fft.irfft(prods, nfft, axis=1)[:, :n_phase]
+        dot, s1, s2 = corr[:m], corr[m : 2 * m], corr[2 * m :]
+    # Σ (T − T̄)·x = Σ T·x − T̄·Σ x;  Σ (T − T̄)² = Σ T² − (Σ T)² / n
+    num = dot - s1 * (float(pc.sum()) / n)
+    var = s2 - s1 * s1 / n
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = num / (np.sqrt(np.maximum(var, 0.0)) * pn)
+    return np.where(var > _FLAT_VAR_PER_ROW * n, r, -1.0), bank.phases_s, bank.slots
+
+
+@lru_cache(maxsize=64)
+def _fine_offsets(half_width_s: float, n_fine: int) -> FloatArray:
+    offsets = np.linspace(-half_width_s, half_width_s, n_fine)
+    offsets.setflags(write=False)
+    return offsets
+
+
+def _fine_windows(phases_s: FloatArray, half_width_s: float, n_fine: int, rows: FloatArray,
+                  row_time_s: float) -> tuple[FloatArray, FloatArray]:
+    """Phase grids φ ± half width (n_fine points) and their row start times t_k = φ + k·t_row."""
+    fine = np.asarray(phases_s, dtype=np.float64)[:, None] + _fine_offsets(half_width_s, n_fine)
+    return fine, fine[..., None] + rows * row_time_s
+
+
+def _refine(slots: NDArray[np.int8], slot_time_s: float, phases_s: FloatArray, step_s: float,
+            rows: FloatArray, row_time_s: float, exposures_s: tuple[float, ...], pc: FloatArray,
+            pn: float) -> list[tuple[float, float, float]]:
+    """Finer phase grid (± 1 coarse step, step/8) over the exposure candidates: (score, phase, exposure) each.
+
+    ``slots`` (m, L) and ``phases_s`` (m,) are the candidates; the first exposure, then the first phase,
+    reaching the best score wins (as a loop over exposures, then phases, would pick).
+    """
+    fine, t0 = _fine_windows(phases_s, step_s, 17, rows, row_time_s)  # (m, 17), (m, 17, n)
+    e = np.asarray(exposures_s, dtype=np.float64)
+    # every candidate × exposure × phase × row window [t_k, t_k + T_exp]
+    levels = np.empty((len(slots), e.size) + t0.shape[1:])
+    period = slots.shape[1] * slot_time_s
+    for i, pattern in enumerate(slots):
+        key = np.asarray(pattern, dtype=np.int8).tobytes()
+        # r = t − ⌊t / P⌋·P once for all exposures; g is exact-linear between its knots
+        r = t0[i] - np.floor(t0[i] / period) * period
+        for j, e_s in enumerate(exposures_s):
+            if e_s > 0.0:
+                knots_t, knots_g = _box_knots(key, slot_time_s, e_s)
+                levels[i, j] = np.interp(r, knots_t, knots_g)
+            else:
+                levels[i, j] = _box_levels(pattern, slot_time_s, e_s, t0[i])
+    r = _pearson_rows(levels, pc, pn).reshape(len(slots), -1)  # (m, n_exp · 17)
+    out = []
+    for i, k in enumerate(np.argmax(r, axis=1)):
+        ie, ip = divmod(int(k), fine.shape[1])
+        out.append((float(r[i, k]), float(fine[i, ip]), float(e[ie])))
+    return out
 
 
 def _check_inputs(row_time_s: float, slot_time_s: float, exposure_s: float | None,
@@ -210,6 +472,9 @@ def decode_robust(
         raise ValueError(f"tone_tolerance must be in (0, 0.5), got {tone_tolerance}")
     if trim_rows < 0:
         raise ValueError(f"trim_rows must be ≥ 0, got {trim_rows}")
+    row_time_s = float(row_time_s)
+    slot_time_s = float(slot_time_s)
+    exposure_s = None if exposure_s is None else float(exposure_s)
     profile, rows_i = mask_mean_profile(blob)
     default_scheme = entries[0][0]
     if profile.size > 2 * trim_rows + MIN_ROWS:
@@ -244,29 +509,40 @@ def _decode_manchester(entries: list[tuple[str, int]], rows: FloatArray, pc: Flo
     e0 = exposure_s if exposure_s is not None else 1.25 * slot_time_s
     exposures = (exposure_s,) if exposure_s is not None else tuple(k * slot_time_s for k in EXPOSURE_GRID_SLOTS)
     step_s = min(slot_time_s, row_time_s) / 4.0
+    row_idx = rows.astype(np.intp)
+    groups = [tuple(e for e in entries if e[0] == sc) for sc in SCHEMES]
+    groups = [g for g in groups if g]
+
     def rank(e_s: float) -> list[_Match]:
         out = []
-        for scheme, value in entries:
-            slots = _slots_for(scheme, value, id_bits)
-            wave = BeaconWaveform(slots, slot_time_s)
-            phases = np.arange(0.0, wave.period_s, step_s)
-            score, ph = _best_phase(wave, phases, rows, row_time_s, e_s, pc, pn)
-            out.append(_Match(scheme, value, score, ph, e_s, slots, slot_time_s))
-        return sorted(out, key=lambda m: -m.score)
+        for group in groups:
+            scores, phases, slots = _coarse_scores(group, id_bits, slot_time_s, row_time_s, e_s, row_idx, pc, pn)
+            best = np.argmax(scores, axis=1)
+            for i, (scheme, value) in enumerate(group):
+                out.append(_Match(scheme, value, float(scores[i, best[i]]), float(phases[best[i]]), e_s,
+                                  slots[i], slot_time_s))
+        # ties keep the codebook order (entries are sorted), as a stable sort of the entries would
+        order = {e: i for i, e in enumerate(entries)}
+        return sorted(out, key=lambda m: (-m.score, order[(m.scheme, m.value)]))
+
+    def refine(cands: list[_Match], exps: tuple[float, ...]) -> list[_Match]:
+        # candidates of one slot count are refined together; the output keeps the input order
+        out: list[_Match | None] = [None] * len(cands)
+        for n_slots in {m.slots.size for m in cands}:
+            idx = [i for i, m in enumerate(cands) if m.slots.size == n_slots]
+            res = _refine(np.stack([cands[i].slots for i in idx]), slot_time_s,
+                          np.array([cands[i].phase_s for i in idx]), step_s, rows, row_time_s, exps, pc, pn)
+            for i, (sc, ph, e) in zip(idx, res):
+                out[i] = _Match(cands[i].scheme, cands[i].value, sc, ph, e, cands[i].slots, slot_time_s)
+        return [m for m in out if m is not None]
 
     coarse = rank(e0)
     if exposure_s is None and len(coarse) > 1:
         # unknown exposure: estimate it on the leading entry, then rank every entry again with it
-        lead = coarse[0]
-        _, _, e_est = _refine(BeaconWaveform(lead.slots, slot_time_s), lead.phase_s, step_s, rows, row_time_s,
-                              exposures, pc, pn)
+        e_est = refine(coarse[:1], exposures)[0].exposure_s
         if e_est != e0:
             coarse = rank(e_est)
-    refined: list[_Match] = []
-    for m in coarse[:3]:
-        wave = BeaconWaveform(m.slots, slot_time_s)
-        score, ph, e = _refine(wave, m.phase_s, step_s, rows, row_time_s, exposures, pc, pn)
-        refined.append(_Match(m.scheme, m.value, score, ph, e, m.slots, slot_time_s))
+    refined = refine(coarse[:3], exposures)
     refined.sort(key=lambda m: -m.score)
     best = refined[0]
     runner_up = refined[1].score if len(refined) > 1 else -1.0
@@ -303,17 +579,51 @@ def _decode_manchester(entries: list[tuple[str, int]], rows: FloatArray, pc: Flo
 
 def _bit_flip_ascent(best: _Match, rows: FloatArray, row_time_s: float, pc: FloatArray, pn: float,
                      id_bits: int, step_s: float) -> tuple[NDArray[np.int8], float]:
-    """Greedy single-bit flips of the payload while the correlation rises: (bits, score)."""
+    """Greedy single-bit flips of the payload while the correlation rises: (bits, score).
+
+    Each round scores every single flip at once (trials × 5 phases × rows). Flipping bit i swaps its
+    Manchester pair, slots a = a_i and a + 1: Δs_a = d_i = 1 − 2·s_a, Δs_{a+1} = −d_i, so the trial's
+    window means are the current ones plus d_i · (Λ_i(r1) − Λ_i(r0)) / E, where Λ_i(r) = F_a(r) − F_{a+1}(r)
+    = max(0, τ − |r − (a + 1)·τ|) is the pair's cumulative on-time difference (a tent; the whole-period
+    parts cancel) and r0, r1 are the window ends within the period.
+    """
     bits = _payload_bits(best.scheme, best.value, id_bits).copy()
     score = best.score
-    fine = best.phase_s + np.linspace(-step_s, step_s, 5)
+    _, t0 = _fine_windows(np.array([best.phase_s]), step_s, 5, rows, row_time_s)  # (1, 5, n)
+    e_s = best.exposure_s
+    tau = best.slot_time_s
+    if e_s <= 0.0:
+        return _bit_flip_ascent_instant(best.scheme, bits, score, tau, t0, pc, pn)
+    period = best.slots.size * tau
+    t1 = t0[0] + e_s
+    r0 = t0[0] - np.floor(t0[0] / period) * period
+    r1 = t1 - np.floor(t1 / period) * period
+    off = _payload_offset(best.scheme)
+    centres = ((off + 1 + 2 * np.arange(bits.size)) * tau)[:, None, None]  # (B, 1, 1)
+    # (Λ_i(r1) − Λ_i(r0)) / E for every pair, shape (B, 5, n)
+    delta = (np.maximum(0.0, tau - np.abs(r1 - centres)) - np.maximum(0.0, tau - np.abs(r0 - centres))) / e_s
+    current = _box_levels(_slots_from_bits(best.scheme, bits), tau, e_s, t0[0])  # (5, n)
     for _ in range(bits.size):
-        trial_scores = np.empty(bits.size)
-        for i in range(bits.size):
-            trial = bits.copy()
-            trial[i] ^= 1
-            wave = BeaconWaveform(_slots_from_bits(best.scheme, trial), best.slot_time_s)
-            trial_scores[i], _ = _best_phase(wave, fine, rows, row_time_s, best.exposure_s, pc, pn)
+        # d_i = 1 − 2·s_{a_i} = 1 − 2·b_i (the pair's first slot is the bit)
+        d = (1.0 - 2.0 * bits).astype(np.float64)[:, None, None]
+        levels = np.clip(current + d * delta, 0.0, 1.0)
+        trial_scores = _pearson_rows(levels, pc, pn).max(axis=1)
+        i = int(np.argmax(trial_scores))
+        if trial_scores[i] <= score + 1e-6:
+            break
+        bits[i] ^= 1
+        current = levels[i]
+        score = float(trial_scores[i])
+    return bits, score
+
+
+def _bit_flip_ascent_instant(scheme: str, bits: NDArray[np.int8], score: float, tau: float, t0: FloatArray,
+                             pc: FloatArray, pn: float) -> tuple[NDArray[np.int8], float]:
+    """:func:`_bit_flip_ascent` for a zero exposure (instantaneous samples), trials evaluated directly."""
+    flip = np.eye(bits.size, dtype=np.int8)
+    for _ in range(bits.size):
+        trials = _slots_from_bits(scheme, bits[None, :] ^ flip)  # row i: bit i flipped
+        trial_scores = _pearson_rows(_mean_levels(trials, tau, t0, t0), pc, pn).max(axis=1)
         i = int(np.argmax(trial_scores))
         if trial_scores[i] <= score + 1e-6:
             break
@@ -325,7 +635,8 @@ def _bit_flip_ascent(best: _Match, rows: FloatArray, row_time_s: float, pc: Floa
 def _decode_tone(freqs: list[int], rows: FloatArray, profile: FloatArray, pc: FloatArray, pn: float,
                  row_time_s: float, exposure_s: float | None, tolerance: float,
                  min_score: float) -> BeaconReading:
-    span_s = (rows[-1] - rows[0] + 1.0) * row_time_s
+    span_rows = int(rows[-1] - rows[0]) + 1
+    span_s = span_rows * row_time_s
     f_lo = 0.5 * min(freqs)
     # the row sampling resolves at most half the row rate (Nyquist)
     f_hi = min(1.5 * max(freqs), 0.5 / row_time_s)
@@ -337,7 +648,11 @@ def _decode_tone(freqs: list[int], rows: FloatArray, profile: FloatArray, pc: Fl
     y = pc * w
     df = 1.0 / (8.0 * span_s)
     grid = np.arange(f_lo, f_hi + df, df)
-    spec = np.abs(np.exp(-2j * np.pi * grid[:, None] * t[None, :]) @ y) ** 2
+    # f_i = f_lo + i·Δf and Δf·t_k = k / (8·span_rows): P(f_i) = |DFT_{8·span_rows}(y_k e^{−2πi f_lo t_k})[i]|²
+    n_dft = 8 * span_rows
+    z = np.zeros(n_dft, dtype=np.complex128)
+    z[rows.astype(np.intp)] = y * np.exp(-2j * np.pi * f_lo * t)
+    spec = np.abs(scipy.fft.fft(z)[: grid.size]) ** 2
     k = int(np.argmax(spec))
     f_est = float(grid[k])
     if 0 < k < grid.size - 1:
@@ -359,15 +674,15 @@ def _decode_tone(freqs: list[int], rows: FloatArray, profile: FloatArray, pc: Fl
         return BeaconReading("tone", None, 0.0,
                              f"stripe frequency {f_est:.0f} Hz is within tolerance of {nearest} and {order[1]} Hz")
     # correlation with the expected square-wave profile at that tone, over all phases
-    wave = BeaconWaveform(tone.tone_slots(), tone.tone_slot_time_s(nearest, 2))
-    e = exposure_s if exposure_s is not None else 0.0
-    phases = np.linspace(0.0, wave.period_s, 32, endpoint=False)
-    score, _ = _best_phase(wave, phases, rows, row_time_s, e, pc, pn)
-    if exposure_s is None:
-        # unknown exposure: the best of a few box widths (fractions of the tone period)
-        for frac in (0.1, 0.25, 0.4):
-            s2, _ = _best_phase(wave, phases, rows, row_time_s, frac * wave.period_s, pc, pn)
-            score = max(score, s2)
+    slots = tone.tone_slots()
+    slot_time = tone.tone_slot_time_s(nearest, 2)
+    period = slots.size * slot_time
+    # unknown exposure: the best of an instantaneous sample and a few box widths (fractions of the period)
+    exps = np.array([exposure_s] if exposure_s is not None else [0.0, 0.1 * period, 0.25 * period, 0.4 * period])
+    phases = np.linspace(0.0, period, 32, endpoint=False)
+    t0 = (phases[:, None] + rows * row_time_s)[None, None]  # (1, 1, 32, n)
+    levels = _mean_levels(slots[None, :], slot_time, t0, t0 + exps[None, :, None, None])
+    score = float(_pearson_rows(levels, pc, pn).max())
     if score < min_score:
         return BeaconReading("tone", None, max(0.0, score) * 0.5,
                              f"stripes at {f_est:.0f} Hz are not a clean square wave (correlation {score:.2f})")

@@ -159,3 +159,113 @@ def test_robust_beats_fwr_beats_classic_on_blurred_frames() -> None:
     print(f"decode rate on blurred frames: robust {r_rob:.2f}, fwr {r_fwr:.2f}, classic {r_cls:.2f}")
     assert r_rob >= r_fwr >= r_cls
     assert r_rob >= 0.9
+
+
+# --- the fast paths agree with the direct model (BeaconWaveform.mean_level + Pearson over all phases) ---
+
+from app.algorithms.beacons import manchester  # noqa: E402
+from app.algorithms.beacons.waveform import BeaconWaveform  # noqa: E402
+from app.algorithms.camera import decode_robust as dr  # noqa: E402
+
+
+def _direct_pearson(templates: np.ndarray, pc: np.ndarray) -> np.ndarray:
+    tc = templates - templates.mean(axis=-1, keepdims=True)
+    norms = np.linalg.norm(tc, axis=-1)
+    return np.where(norms > 1e-9, (tc @ pc) / (norms * np.linalg.norm(pc)), -1.0)
+
+
+def test_slot_patterns_match_the_beacon_formats() -> None:
+    for value in (0, 1, 77, 255):
+        assert np.array_equal(dr._slots_for("manchester", value, 16), manchester.paper_a_slots(value))
+    for value in (0, 999, 4242, 65535):
+        assert np.array_equal(dr._slots_for("manchester_ext", value, 16), manchester.extended_slots(value))
+
+
+@pytest.mark.parametrize("exposure_s", [0.0, 37e-6, 100e-6, 1.3 * 22 * 80e-6])
+def test_box_filter_levels_match_mean_level(exposure_s: float) -> None:
+    rng = np.random.default_rng(5)
+    waves = [paper_a_waveform(v) for v in (3, 77, 200)]
+    slots = np.stack([w.slots for w in waves])
+    t0 = rng.uniform(-0.01, 0.01, (1, 40, 30))
+    got = dr._mean_levels(slots, 80e-6, t0, t0 + exposure_s)
+    want = np.stack([w.mean_level(t0[0], t0[0] + exposure_s) for w in waves])
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    for w in waves:
+        np.testing.assert_allclose(dr._box_levels(w.slots, 80e-6, exposure_s, t0[0]),
+                                   w.mean_level(t0[0], t0[0] + exposure_s), atol=1e-12)
+
+
+@pytest.mark.parametrize("row_time_s", [15e-6, 25e-6, 130e-6])
+@pytest.mark.parametrize("gappy", [False, True])
+def test_coarse_fft_scores_match_direct_correlation(row_time_s: float, gappy: bool) -> None:
+    rng = np.random.default_rng(6)
+    group = tuple(("manchester", v) for v in (1, 2, 9, 77))
+    rows = np.arange(120)
+    if gappy:
+        rows = np.delete(rows, [40, 41, 90])
+    profile = rng.normal(0.0, 1.0, rows.size)
+    pc = profile - profile.mean()
+    pn = float(np.linalg.norm(pc))
+    scores, phases, _ = dr._coarse_scores(group, 16, 80e-6, row_time_s, 100e-6, rows, pc, pn)
+    for (scheme, value), got in zip(group, scores):
+        wave = paper_a_waveform(value)
+        t0 = phases[:, None] + rows[None, :] * row_time_s
+        want = _direct_pearson(wave.mean_level(t0, t0 + 100e-6), pc)
+        np.testing.assert_allclose(got, want, atol=1e-9)
+
+
+@pytest.mark.parametrize("scheme,value", [("manchester", 77), ("manchester_ext", 4242)])
+def test_bit_flip_ascent_matches_direct_trials(scheme: str, value: int) -> None:
+    # profile from another id, so the ascent has flips to make
+    other = {"manchester": 5, "manchester_ext": 999}[scheme]
+    true_wave = BeaconWaveform(dr._slots_for(scheme, other, 16), 80e-6)
+    rows = np.arange(150, dtype=np.float64)
+    t = 3.1e-4 + rows * 15e-6
+    profile = 200.0 * true_wave.mean_level(t, t + 100e-6)
+    pc = profile - profile.mean()
+    pn = float(np.linalg.norm(pc))
+    slots = dr._slots_for(scheme, value, 16)
+    step = 15e-6 / 4
+    t_start = 3.1e-4 + np.linspace(-step, step, 5)[:, None] + rows * 15e-6
+    start_levels = BeaconWaveform(slots, 80e-6).mean_level(t_start, t_start + 100e-6)
+    start = float(_direct_pearson(start_levels, pc).max())
+    best = dr._Match(scheme, value, start, 3.1e-4, 100e-6, slots, 80e-6)
+    bits, score = dr._bit_flip_ascent(best, rows, 15e-6, pc, pn, 16, step)
+    # reference: the greedy loop with every trial waveform built and sampled directly
+    ref = dr._payload_bits(scheme, value, 16).copy()
+    ref_score = best.score
+    fine = best.phase_s + np.linspace(-step, step, 5)
+    t0 = fine[:, None] + rows * 15e-6
+    for _ in range(ref.size):
+        trial_scores = []
+        for i in range(ref.size):
+            trial = ref.copy()
+            trial[i] ^= 1
+            wave = BeaconWaveform(dr._slots_from_bits(scheme, trial), 80e-6)
+            trial_scores.append(_direct_pearson(wave.mean_level(t0, t0 + 100e-6), pc).max())
+        i = int(np.argmax(trial_scores))
+        if trial_scores[i] <= ref_score + 1e-6:
+            break
+        ref[i] ^= 1
+        ref_score = float(trial_scores[i])
+    assert np.array_equal(bits, ref)
+    assert score == pytest.approx(ref_score, abs=1e-9)
+    if scheme == "manchester":
+        # the whole 22-slot period is in view: the ascent recovers the id actually sent
+        assert np.array_equal(bits, dr._payload_bits(scheme, other, 16))
+    else:
+        assert not np.array_equal(ref, dr._payload_bits(scheme, value, 16))  # flips were made
+
+
+def test_rows_with_a_gap_and_repeated_calls_decode_the_same() -> None:
+    # rows missing from the mask (a gap in the profile) take the general correlation path; a second call
+    # (cached templates) must give exactly the same reading
+    for value, blob in frames("manchester", [3, 8], seed=71, options=SimOptions(), distances_m=(1.0, 1.5)):
+        assert blob is not None
+        mask = blob.mask.copy()
+        mid = mask.shape[0] // 2
+        mask[mid : mid + 3] = False
+        gappy = dataclasses.replace(blob, mask=mask)
+        first = robust(gappy, exposure_s=100e-6)
+        assert first.value == value
+        assert robust(gappy, exposure_s=100e-6) == first

@@ -1,0 +1,143 @@
+"""Per-LED calibration of the gain K and Lambertian order m from a survey at known positions.
+
+Model (physics-reference §2.1 with K absorbing P_t, A, Ts, g and any unit): ``P = K cos^m(φ) cos(ψ) / d²``.
+Taking logs makes it linear in (ln K, m)::
+
+    ln P − ln cos ψ + 2 ln d = ln K + m ln cos φ
+
+1. Linear least squares on the usable points of each LED (power > 0, finite, in front of the LED and
+   inside the receiver FOV) gives (ln K, m).
+2. Refinement: nonlinear least squares (scipy.optimize.least_squares) on the *relative* power residual
+   (P_model − P)/P — the maximum-likelihood fit for noise proportional to the power (constant SNR) and
+   well scaled whatever the unit.
+
+Refusals (the LED gets NaN and a reason; the result's ``success`` is False): fewer than ``min_points``
+usable points, or a spread of ln cos φ below ``min_log_cos_spread`` (all points at nearly the same
+irradiance angle — m is then not determined), or a non-physical fit (m ≤ 0).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
+
+from app.algorithms.photodiode.channel import LedEmitter, as_positions, receiver_normals
+from app.algorithms.photodiode.results import CalibrationResult
+
+FloatArray = NDArray[np.float64]
+
+
+def calibrate_leds(
+    positions_m: ArrayLike,
+    powers: ArrayLike,
+    leds: tuple[LedEmitter, ...] | list[LedEmitter],
+    *,
+    fov_deg: float = 90.0,
+    receiver_normal: ArrayLike | None = None,
+    R_world_device: ArrayLike | None = None,
+    min_points: int = 3,
+    min_log_cos_spread: float = 0.01,
+) -> CalibrationResult:
+    """Fit each LED's K and m from survey powers (module docstring).
+
+    Parameters
+    ----------
+    positions_m : array of shape (S, 3)
+        Known receiver positions (m).
+    powers : array of shape (S, L)
+        Measured power per point and LED (any consistent unit). NaN marks a missing reading; ≤ 0 is
+        "no signal".
+    leds : sequence of LedEmitter, length L
+        Only ``position_m`` and ``normal`` are used (power/gain/order are what is being fitted).
+    fov_deg : float
+        Receiver FOV semi-angle (degrees); points outside it are not used.
+    receiver_normal : array (3,) or (S, 3), optional / R_world_device : array (3, 3) or (S, 3, 3), optional
+        Receiver orientation during the survey (default: horizontal, facing up).
+    min_points : int
+        Usable points needed per LED (≥ 3: two parameters plus one to check the fit).
+    min_log_cos_spread : float
+        Minimum range (max − min) of ln cos φ over the usable points.
+
+    Returns
+    -------
+    CalibrationResult
+        Use :func:`calibrated_leds` to turn it into LEDs for the solvers.
+    """
+    pos = as_positions(positions_m)
+    leds = tuple(leds)
+    n_leds = len(leds)
+    if n_leds == 0:
+        raise ValueError("leds must not be empty")
+    p = np.asarray(powers, dtype=float)
+    if p.shape != (pos.shape[0], n_leds):
+        raise ValueError(f"powers must have shape ({pos.shape[0]}, {n_leds})")
+    if np.any(np.isinf(p)):
+        raise ValueError("powers must not be infinite (use NaN for a missing reading)")
+    if min_points < 3:
+        raise ValueError("min_points must be ≥ 3")
+    if not (math.isfinite(fov_deg) and 0.0 < fov_deg <= 90.0):
+        raise ValueError("fov_deg must be in (0, 90]")
+    normals_r = receiver_normals(pos.shape[0], receiver_normal, R_world_device)
+    cos_fov = math.cos(math.radians(fov_deg))
+    gains = np.full(n_leds, np.nan)
+    orders = np.full(n_leds, np.nan)
+    rms = np.full(n_leds, np.nan)
+    rel = np.full(n_leds, np.nan)
+    used = np.zeros(n_leds, dtype=np.int64)
+    reasons: dict[int, str] = {}
+    for i, led in enumerate(leds):
+        v = pos - led.position_m  # LED → receiver
+        d = np.linalg.norm(v, axis=1)
+        cos_phi = (v @ led.normal) / d  # cos φ = n_L·v / d
+        cos_psi = -np.sum(v * normals_r, axis=1) / d  # cos ψ = −n_R·v / d
+        y = p[:, i]
+        ok = np.isfinite(y) & (y > 0.0) & (cos_phi > 1e-6) & (cos_psi >= max(cos_fov, 1e-6)) & (d > 1e-6)
+        used[i] = int(ok.sum())
+        if used[i] < min_points:
+            reasons[i] = f"{used[i]} usable survey points (need ≥ {min_points} with signal, in view)"
+            continue
+        lc = np.log(cos_phi[ok])
+        if float(lc.max() - lc.min()) < min_log_cos_spread:
+            reasons[i] = "survey points all at (nearly) the same irradiance angle: m is not determined"
+            continue
+        # step 1: ln P − ln cos ψ + 2 ln d = ln K + m ln cos φ  (linear in ln K, m)
+        target = np.log(y[ok]) - np.log(cos_psi[ok]) + 2.0 * np.log(d[ok])
+        design = np.column_stack([np.ones(lc.size), lc])
+        (ln_k, m), *_ = np.linalg.lstsq(design, target, rcond=None)
+
+        def residual(theta: FloatArray, lc=lc, cpsi=cos_psi[ok], dd=d[ok], yy=y[ok]) -> FloatArray:
+            model = np.exp(theta[0]) * np.exp(theta[1] * lc) * cpsi / dd**2  # P = K cos^m φ cos ψ / d²
+            return model / yy - 1.0  # relative residual
+
+        # step 2: refine on the relative power residual
+        sol = least_squares(residual, np.array([ln_k, m]), method="lm")
+        ln_k, m = (float(sol.x[0]), float(sol.x[1])) if sol.success else (float(ln_k), float(m))
+        if not (math.isfinite(m) and m > 0.0 and math.isfinite(ln_k)):
+            reasons[i] = f"non-physical fit (m = {m:.3g})"
+            continue
+        r_rel = residual(np.array([ln_k, m]))
+        gains[i], orders[i] = math.exp(ln_k), m
+        rel[i] = float(np.sqrt(np.mean(r_rel**2)))
+        rms[i] = float(np.sqrt(np.mean((r_rel * y[ok]) ** 2)))  # P_fit − P = r_rel · P
+    success = not reasons
+    reason = None if success else "; ".join(f"LED {i}: {why}" for i, why in sorted(reasons.items()))
+    return CalibrationResult(success, reason, gains, orders, rms, rel, used, reasons)
+
+
+def calibrated_leds(leds: tuple[LedEmitter, ...] | list[LedEmitter], result: CalibrationResult) -> tuple[LedEmitter, ...]:
+    """The LEDs with their fitted ``gain_k`` and ``order_m`` (ValueError if any LED failed calibration)."""
+    leds = tuple(leds)
+    if len(leds) != result.gain_k.shape[0]:
+        raise ValueError("leds and result must describe the same LEDs")
+    if not result.success:
+        raise ValueError(f"result: calibration failed ({result.reason})")
+    return tuple(
+        LedEmitter(
+            position_m=led.position_m, normal=led.normal, power_w=None, order_m=float(m), gain_k=float(k),
+            code_index=led.code_index,
+        )
+        for led, k, m in zip(leds, result.gain_k, result.order_m)
+    )

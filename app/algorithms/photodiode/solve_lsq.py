@@ -1,0 +1,420 @@
+"""Our default RSS solver: weighted nonlinear least squares on the received-power model.
+
+Problem
+-------
+Find the receiver position p (3 unknowns, or (x, y) with a known height) minimising::
+
+    Σ_i ((P_i(p) − y_i) / σ_i)²        P_i(p) = K_i cos^m_i(φ_i) cos(ψ_i) / d_i²   (physics-reference §2.1)
+
+with the analytic Jacobian of :func:`~.channel.received_power_and_jacobian` (LED tilt and the receiver
+normal from an IMU's ``R_world_device`` included). This is the maximum-likelihood estimator under the
+Gaussian noise of Paper C eq. 7, so at high SNR it attains the CRLB of physics-reference §6. Without
+per-LED sigmas all LEDs get the same weight (1 / max y) and the covariance is scaled by the residual
+variance s² = 2·cost / (L − k).
+
+Steps
+-----
+1. LEDs with power ≤ 0 carry no usable signal and are set aside; ≥ 3 LEDs must remain, not collinear
+   seen from above (collinear LEDs leave the mirror image about their line indistinguishable).
+2. Starts: the local minima of the closed-form trilateration's height profile
+   (:func:`~.solve_trilateration.height_candidates`; with a known height, the trilateration at that
+   height). The problem is non-convex in z, and for **four LEDs at the corners of a rectangle** (Paper C's
+   room) with a horizontal receiver it has an *exact twin*: by the British-flag theorem
+   ρ₁² + ρ₃² = ρ₂² + ρ₄² for any point, so the fourth LED adds no information and two positions (the
+   second one higher, e.g. (2, 0.5, 0.25) ↔ (1.647, 1.206, 2.898)) give identical powers. Both minima
+   are found and compared. The reflection of a fix about the LED plane is not a candidate: above
+   down-facing LEDs the model power is zero (LED back side); z is bounded to [0, LED plane).
+3. Each start is refined by Levenberg–Marquardt with the analytic Jacobian and box bounds (room,
+   ``z_range_m``), our own ~40-line implementation because scipy's per-call overhead alone exceeds the
+   1 ms budget; a robust ``params.loss`` ("soft_l1", "huber", …) switches to
+   scipy.optimize.least_squares(method="trf").
+4. Consensus: with ≥ k + 2 LEDs (5 for an unknown height, 4 for a known one) and a fit that fails the χ²
+   test (p-value < ``params.outlier_p_value``), every leave-one-out subset is refitted; the LED whose
+   removal gives the lowest cost is set aside if the remaining fit passes (with sigmas) or its cost drops
+   by ``params.no_sigma_improvement`` (without). Its entry in ``set_aside`` says why (residual in σ at
+   the consensus fix: blocked, shadowed or reflected light).
+5. Failure instead of a garbage fix: no start converged; a second distinct minimum within
+   ``params.ambiguity_delta_chi2`` of the best (ambiguous — both positions are named in the reason; a
+   height prior ``z_range_m`` or a known ``height_m`` resolves it); a rank-deficient Jacobian at the fix
+   (degenerate geometry); or — with sigmas and the plain quadratic loss — a reduced χ² above
+   ``params.max_reduced_chi2`` (a robust loss is chosen precisely to live with an outlier).
+
+The covariance is (Jᵀ W J)⁻¹ at the fix; with sigmas, ``crlb_m`` is the CRLB RMS at the fix (:mod:`crlb`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
+from scipy.stats import chi2
+
+from app.algorithms.photodiode.channel import (
+    LedArrays,
+    LedEmitter,
+    Receiver,
+    led_arrays,
+    received_power_and_jacobian,
+    receiver_normals,
+)
+from app.algorithms.photodiode.crlb import bound_from_fisher, fisher_information
+from app.algorithms.photodiode.results import RssSolverResult
+from app.algorithms.photodiode.solve_trilateration import height_candidates, height_profile, validate_powers
+
+FloatArray = NDArray[np.float64]
+METHOD = "lsq"
+
+
+@dataclass(frozen=True)
+class LsqParams:
+    """Tuning of :func:`solve_lsq` (module docstring, steps 2–5)."""
+
+    loss: str = "linear"  #: scipy least_squares loss; non-linear losses force method "trf"
+    f_scale: float = 3.0  #: soft-threshold (in weighted-residual units, i.e. σ) of a robust loss
+    consensus: bool = True  #: leave-one-out consensus when enough LEDs
+    outlier_p_value: float = 1e-3  #: χ² p-value below which the fit is "inconsistent"
+    no_sigma_improvement: float = 25.0  #: without sigmas: cost ratio that justifies setting an LED aside
+    max_reduced_chi2: float = 100.0  #: with sigmas: above this reduced χ² the fix is reported as failed
+    max_starts: int = 3  #: starts from the local minima of the trilateration height profile
+    distinct_m: float = 1e-3  #: converged fits closer than this are the same minimum
+    ambiguity_delta_chi2: float = 9.0  #: a second minimum within this Δχ² makes the fix ambiguous
+    max_nfev: int = 100
+    max_condition: float = 1e7  #: Jacobian condition number above which the geometry is degenerate
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.outlier_p_value < 1.0):
+            raise ValueError("outlier_p_value must be in (0, 1)")
+        if not (self.f_scale > 0.0 and self.no_sigma_improvement > 1.0 and self.max_reduced_chi2 > 0.0):
+            raise ValueError("f_scale, no_sigma_improvement (> 1) and max_reduced_chi2 must be positive")
+        if self.max_nfev < 1:
+            raise ValueError("max_nfev must be ≥ 1")
+
+
+@lru_cache(maxsize=64)
+def _chi2_threshold(dof: int, p_value: float) -> float:
+    return float(chi2.isf(p_value, dof))
+
+
+@dataclass
+class _Fit:
+    x: FloatArray
+    cost: float  #: ½ Σ weighted residual²
+    nfev: int
+    njev: int
+    jac: FloatArray  #: weighted Jacobian at x, (L, k)
+    residuals: FloatArray  #: weighted residuals at x, (L,)
+    ok: bool
+
+
+class _Problem:
+    """Weighted residuals and Jacobian of one LED subset, for 3 or 2 unknowns."""
+
+    def __init__(
+        self, arr: LedArrays, y: FloatArray, w: FloatArray, cos_fov: float, normal: FloatArray, height_m: float | None
+    ) -> None:
+        self.arr, self.y, self.w, self.cos_fov = arr, y, w, cos_fov
+        self.normal = normal.reshape(1, 3)
+        self.height_m = height_m
+        self._cache_x: FloatArray | None = None
+        self._cache: tuple[FloatArray, FloatArray] | None = None
+
+    def position(self, x: FloatArray) -> FloatArray:
+        return np.array([x[0], x[1], self.height_m]) if self.height_m is not None else x
+
+    def evaluate(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Weighted residuals r_i = (P_i − y_i)/σ_i (L,) and Jacobian (L, k) at x."""
+        power, jac = received_power_and_jacobian(self.position(x).reshape(1, 3), self.arr, self.cos_fov, self.normal)
+        assert jac is not None
+        k = 2 if self.height_m is not None else 3
+        return (power[0] - self.y) * self.w, jac[0][:, :k] * self.w[:, None]
+
+    def _eval(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        if self._cache_x is None or not np.array_equal(x, self._cache_x):
+            self._cache = self.evaluate(x)
+            self._cache_x = np.array(x, dtype=float)
+        assert self._cache is not None
+        return self._cache
+
+    def fun(self, x: FloatArray) -> FloatArray:
+        return self._eval(x)[0]
+
+    def jac(self, x: FloatArray) -> FloatArray:
+        return self._eval(x)[1]
+
+
+def _lm(problem: _Problem, x0: FloatArray, lo: FloatArray, hi: FloatArray, params: LsqParams) -> _Fit:
+    """Levenberg–Marquardt with box bounds (projection + active set; Marquardt's diagonal scaling).
+
+    Step: (JᵀJ + λ diag(JᵀJ)) δ = −Jᵀr; accept if the cost drops (λ /= 3), else λ *= 4. Stops when the
+    (projected) step is below 1 nm, the relative cost change below 1e-12, or λ exceeds 1e8.
+    """
+    x = np.clip(x0, lo, hi)
+    r, jac = problem.evaluate(x)
+    cost = 0.5 * float(r @ r)
+    lam = 1e-3
+    nfev, njev = 1, 1
+    for _ in range(params.max_nfev):
+        g = jac.T @ r
+        h = jac.T @ jac
+        # active set: a variable on a bound whose descent direction −g points outwards stays fixed
+        pinned = ((x <= lo) & (g > 0.0)) | ((x >= hi) & (g < 0.0))
+        try:
+            if pinned.any():
+                free = ~pinned
+                if not free.any():
+                    break
+                hf = h[np.ix_(free, free)]
+                hf.flat[:: hf.shape[0] + 1] *= 1.0 + lam  # H + λ diag(H)
+                step = np.zeros_like(x)
+                step[free] = np.linalg.solve(hf, -g[free])
+            else:
+                h.flat[:: h.shape[0] + 1] *= 1.0 + lam  # H + λ diag(H)
+                step = np.linalg.solve(h, -g)
+        except np.linalg.LinAlgError:
+            lam *= 4.0
+            continue
+        x_new = np.clip(x + step, lo, hi)
+        moved = float(np.max(np.abs(x_new - x)))
+        if moved < 1e-9:  # converged (or pinned on a bound): the next step moves < 1 nm
+            break
+        r_new, jac_new = problem.evaluate(x_new)
+        nfev += 1
+        cost_new = 0.5 * float(r_new @ r_new)
+        if cost_new <= cost:
+            rel = (cost - cost_new) / max(cost, 1e-300)
+            x, r, jac, cost = x_new, r_new, jac_new, cost_new
+            njev += 1
+            lam = max(lam / 3.0, 1e-12)
+            if rel < 1e-12:
+                break
+        else:
+            lam *= 4.0
+            if lam > 1e8:
+                break
+    return _Fit(x, cost, nfev, njev, jac, r, bool(np.all(np.isfinite(x)) and math.isfinite(cost)))
+
+
+def _fit(problem: _Problem, x0: FloatArray, bounds: tuple[FloatArray, FloatArray], params: LsqParams) -> _Fit:
+    lo, hi = bounds
+    if params.loss == "linear":
+        return _lm(problem, x0, lo, hi, params)
+    x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
+    finite = np.isfinite(lo) | np.isfinite(hi)
+    try:
+        res = least_squares(
+            problem.fun, x0, jac=problem.jac, method="trf", loss=params.loss, f_scale=params.f_scale,
+            bounds=(lo, hi) if finite.any() else (-np.inf, np.inf), max_nfev=params.max_nfev,
+        )
+    except (ValueError, np.linalg.LinAlgError):
+        return _Fit(x0, math.inf, 0, 0, np.zeros((problem.y.size, x0.size)), np.full(problem.y.size, np.inf), False)
+    r = problem.fun(res.x)
+    cost = 0.5 * float(r @ r)  # plain (non-robust) cost, so starts/subsets compare on one scale
+    ok = bool(res.status > 0 and np.all(np.isfinite(res.x)))
+    return _Fit(res.x, cost, int(res.nfev), int(res.njev or 0), problem.jac(res.x), r, ok)
+
+
+def solve_lsq(
+    powers: ArrayLike,
+    leds: tuple[LedEmitter, ...] | list[LedEmitter],
+    receiver: Receiver,
+    *,
+    sigmas: ArrayLike | None = None,
+    height_m: float | None = None,
+    receiver_normal: ArrayLike | None = None,
+    R_world_device: ArrayLike | None = None,
+    room_size_m: tuple[float, float, float] | None = None,
+    z_range_m: tuple[float, float] | None = None,
+    params: LsqParams = LsqParams(),
+) -> RssSolverResult:
+    """Weighted nonlinear least-squares RSS fix (module docstring).
+
+    Parameters
+    ----------
+    powers : array of shape (L,)
+        Received power per LED, in the unit of the LEDs' K (W for physical LEDs; any consistent unit
+        for calibrated ``gain_k`` LEDs). Non-finite values raise; values ≤ 0 are "no signal".
+    leds : sequence of LedEmitter, length L
+    receiver : Receiver
+    sigmas : array of shape (L,), optional
+        Per-LED 1-σ noise of ``powers`` (same unit). Enables weighting, the χ² tests and ``crlb_m``.
+    height_m : float, optional
+        Known receiver height (m): solve (x, y) only.
+    receiver_normal : array of shape (3,), optional
+        Receiver normal in the venue frame (default +z), or
+    R_world_device : array of shape (3, 3), optional
+        IMU attitude; the PD looks along device +z.
+    room_size_m : (L_x, L_y, L_z), optional
+        Bounds the solution to [0, L_x] × [0, L_y] × [0, L_z] (default: only 0 ≤ z < LED plane).
+    z_range_m : (z_low, z_high), optional
+        A height prior (e.g. "handheld: 0–2.25 m"); intersected with the room. It is what resolves the
+        exact twin solution of four LEDs at the corners of a rectangle (module docstring).
+    params : LsqParams
+
+    Returns
+    -------
+    RssSolverResult
+        ``method="lsq"``; ``residual`` = RMS weighted residual; ``covariance_m2`` (3, 3).
+    """
+    arr_all = led_arrays(leds, receiver)
+    y_all = validate_powers(powers, arr_all.count)
+    n_all = arr_all.count
+    s_all: FloatArray | None = None
+    if sigmas is not None:
+        s_all = np.asarray(sigmas, dtype=float).reshape(-1)
+        if s_all.shape != (n_all,) or not np.all(np.isfinite(s_all)) or np.any(s_all <= 0.0):
+            raise ValueError(f"sigmas must have shape ({n_all},) with finite entries > 0")
+    if height_m is not None and not math.isfinite(height_m):
+        raise ValueError("height_m must be finite")
+    normal = receiver_normals(1, receiver_normal, R_world_device)[0]
+    k = 2 if height_m is not None else 3
+    lo = np.full(3, -np.inf)
+    hi = np.full(3, np.inf)
+    lo[2] = 0.0  # venue floor z = 0
+    if room_size_m is not None:
+        size = np.asarray(room_size_m, dtype=float)
+        if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size <= 0.0):
+            raise ValueError("room_size_m must be three finite numbers > 0")
+        lo, hi = np.zeros(3), size.copy()
+    if z_range_m is not None:
+        z_lo, z_hi = (float(v) for v in z_range_m)
+        if not (math.isfinite(z_lo) and math.isfinite(z_hi) and z_lo < z_hi):
+            raise ValueError("z_range_m must be a finite (low, high) with low < high")
+        lo[2], hi[2] = max(lo[2], z_lo), min(hi[2], z_hi)
+
+    set_aside = {int(i): "no signal (power ≤ 0)" for i in np.flatnonzero(y_all <= 0.0)}
+    use = np.flatnonzero(y_all > 0.0)
+    if use.size < 3:
+        return RssSolverResult(False, METHOD, f"{use.size} LEDs with signal; need ≥ 3", set_aside=set_aside)
+    xy1 = np.column_stack([arr_all.positions_m[use, :2], np.ones(use.size)])
+    if np.linalg.matrix_rank(xy1, tol=1e-6) < 3:
+        return RssSolverResult(
+            False, METHOD, "LEDs with signal are collinear seen from above: the mirror image about their line "
+            "fits equally well", set_aside=set_aside,
+        )
+    hi[2] = min(hi[2], float(arr_all.positions_m[use, 2].min()) - 1e-3)  # stay below the LED plane
+    if height_m is not None and not (lo[2] <= height_m <= hi[2]):
+        return RssSolverResult(False, METHOD, "height_m is outside the allowed z range / above the LEDs",
+                               set_aside=set_aside)
+    if lo[2] >= hi[2]:
+        return RssSolverResult(False, METHOD, "empty z range below the LEDs", set_aside=set_aside)
+    bounds = (lo[:k], hi[:k])
+    w_all = 1.0 / s_all if s_all is not None else np.full(n_all, 1.0 / float(y_all[use].max()))
+    counters = {"nfev": 0, "iterations": 0}
+
+    def consistent(fit: _Fit, n: int) -> bool:
+        if s_all is None or n - k < 1:
+            return True
+        return 2.0 * fit.cost <= _chi2_threshold(n - k, params.outlier_p_value)
+
+    def fits_for(idx: NDArray[np.intp], extra_starts: list[FloatArray]) -> list[_Fit]:
+        """Converged fits of one LED subset from every start, best first, duplicates merged."""
+        sub = arr_all.subset(idx)
+        problem = _Problem(sub, y_all[idx], w_all[idx], receiver.cos_fov, normal, height_m)
+        if height_m is not None:
+            starts = [height_profile(sub, y_all[idx], np.array([height_m]))[0][0][:2]]
+        else:
+            starts = list(height_candidates(sub, y_all[idx], float(lo[2]), float(hi[2]),
+                                            max_candidates=params.max_starts))
+        starts += [x[:k] for x in extra_starts]
+        fits: list[_Fit] = []
+        for x0 in starts:
+            fit = _fit(problem, np.asarray(x0, dtype=float), bounds, params)
+            counters["nfev"] += fit.nfev
+            counters["iterations"] += fit.njev
+            if not fit.ok:
+                continue
+            if any(np.linalg.norm(fit.x - f.x) < params.distinct_m for f in fits):
+                continue
+            fits.append(fit)
+        return sorted(fits, key=lambda f: f.cost)
+
+    def failure(reason: str) -> RssSolverResult:
+        return RssSolverResult(False, METHOD, reason, set_aside=set_aside,
+                               function_evaluations=counters["nfev"], iterations=counters["iterations"])
+
+    fits = fits_for(use, [])
+    if not fits:
+        return failure("least squares did not converge from any start")
+    used = use
+    # step 4: consensus over leave-one-out subsets
+    if params.consensus and use.size >= k + 2:
+        fit = fits[0]
+        needs = (not consistent(fit, use.size)) if s_all is not None else True
+        if needs:
+            best_sub: tuple[int, list[_Fit]] | None = None
+            for j in range(use.size):
+                sub_fits = fits_for(np.delete(use, j), [fit.x])
+                if sub_fits and (best_sub is None or sub_fits[0].cost < best_sub[1][0].cost):
+                    best_sub = (int(use[j]), sub_fits)
+            if best_sub is not None:
+                led, sub_fits = best_sub
+                if s_all is not None:
+                    accept = consistent(sub_fits[0], use.size - 1)
+                else:
+                    accept = sub_fits[0].cost * params.no_sigma_improvement < fit.cost
+                if accept:
+                    pos = _Problem(arr_all, y_all, w_all, receiver.cos_fov, normal, height_m).position(sub_fits[0].x)
+                    p_led, _ = received_power_and_jacobian(
+                        pos.reshape(1, 3), arr_all.subset([led]), receiver.cos_fov, normal.reshape(1, 3),
+                        with_jacobian=False,
+                    )
+                    resid = (y_all[led] - p_led[0, 0]) * w_all[led]
+                    unit = "σ" if s_all is not None else "× the strongest power"
+                    set_aside[led] = (
+                        f"inconsistent with the other LEDs: measured − predicted = {resid:+.1f} {unit} at the "
+                        f"consensus fix (blocked, shadowed or reflected light)"
+                    )
+                    fits = sub_fits
+                    used = use[use != led]
+    fit = fits[0]
+    n_used = used.size
+    dof = n_used - k
+    # step 5a: ambiguity — a distinct second minimum that explains the data (almost) as well
+    if len(fits) > 1:
+        if s_all is not None:
+            scale = 1.0
+        else:
+            scale = max(2.0 * fit.cost / dof, 1e-12) if dof >= 1 else 1e-12  # s² (relative floor 1e-6)
+        delta_chi2 = 2.0 * (fits[1].cost - fit.cost) / scale
+        if delta_chi2 < params.ambiguity_delta_chi2:
+            problem_all = _Problem(arr_all, y_all, w_all, receiver.cos_fov, normal, height_m)
+            a_pos, b_pos = problem_all.position(fit.x), problem_all.position(fits[1].x)
+            return failure(
+                f"ambiguous: {np.round(a_pos, 3).tolist()} and {np.round(b_pos, 3).tolist()} explain the powers "
+                f"equally well (Δχ² = {delta_chi2:.2g}); give height_m or a narrower z_range_m, or use LEDs "
+                "that are not the four corners of a rectangle"
+            )
+    # step 5b: degenerate geometry, inconsistent data
+    jac = fit.jac
+    sv = np.linalg.svd(jac, compute_uv=False)
+    if sv.size < k or sv[-1] <= 0.0 or sv[0] / sv[-1] > params.max_condition:
+        return failure("degenerate geometry: the power model's Jacobian is rank-deficient at the fix")
+    if s_all is not None and dof >= 1 and params.loss == "linear" and 2.0 * fit.cost / dof > params.max_reduced_chi2:
+        return failure(f"measurements inconsistent with the channel model (reduced χ² = {2 * fit.cost / dof:.0f})")
+    cov_k: FloatArray | None = np.linalg.inv(jac.T @ jac)  # (Jᵀ W J)⁻¹ with W = diag(1/σ²)
+    if s_all is None:
+        # scale by the residual variance s² = 2 cost / (L − k); undefined without redundancy
+        cov_k = cov_k * (2.0 * fit.cost / dof) if dof >= 1 else None
+    covariance = None
+    if cov_k is not None:
+        covariance = np.zeros((3, 3))
+        covariance[:k, :k] = cov_k
+    position = _Problem(arr_all, y_all, w_all, receiver.cos_fov, normal, height_m).position(fit.x)
+    crlb_m = None
+    if s_all is not None:
+        crlb_m = bound_from_fisher(fisher_information(jac, np.ones(n_used))).rms_m  # jac is already /σ
+    return RssSolverResult(
+        success=True,
+        method=METHOD,
+        position_m=position,
+        residual=math.sqrt(2.0 * fit.cost / n_used),
+        covariance_m2=covariance,
+        iterations=counters["iterations"],
+        function_evaluations=counters["nfev"],
+        set_aside=set_aside,
+        crlb_m=crlb_m,
+    )

@@ -1,0 +1,90 @@
+"""A venue's safe paths and routes along them."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Response
+
+from app.api.deps import AdminKey, IfMatchDep, SessionDep, ViewerKey, map_etag
+from app.api.schemas.navigation import PathGraphPut, PathGraphRead, RouteRead, RouteRequest, RouteStep
+from app.services import navigation
+
+router = APIRouter(prefix="/venues/{venue_id}", tags=["navigation"])
+
+
+def _graph_read(stored: navigation.StoredGraph) -> PathGraphRead:
+    return PathGraphRead(
+        venue_id=stored.venue_id,
+        map_version=stored.map_version,
+        source=stored.source,
+        nodes=[{"key": k, "x_m": x, "y_m": y} for k, (x, y) in stored.graph.nodes.items()],  # type: ignore[misc]
+        edges=[{"from_key": e.from_key, "to_key": e.to_key, "one_way": e.one_way} for e in stored.graph.edges],  # type: ignore[misc]
+        warnings=stored.warnings,
+        components=stored.components,
+    )
+
+
+@router.get("/paths", response_model=PathGraphRead, summary="Read the venue's path graph")
+def get_paths(venue_id: int, session: SessionDep, _key: ViewerKey, response: Response) -> PathGraphRead:
+    stored = navigation.get_path_graph(session, venue_id)
+    response.headers["ETag"] = map_etag(stored.map_version)
+    return _graph_read(stored)
+
+
+@router.put("/paths", response_model=PathGraphRead, summary="Upload the path graph (nodes + edges; If-Match optional)")
+def put_paths(
+    venue_id: int, body: PathGraphPut, session: SessionDep, _key: AdminKey, if_match: IfMatchDep, response: Response
+) -> PathGraphRead:
+    stored = navigation.put_path_graph(
+        session, venue_id, [n.model_dump() for n in body.nodes], [e.model_dump() for e in body.edges], if_match
+    )
+    response.headers["ETag"] = map_etag(stored.map_version)
+    return _graph_read(stored)
+
+
+@router.post(
+    "/paths/generate", response_model=PathGraphRead, summary="Build the path graph from the LED grid (Paper A's safe paths)"
+)
+def generate_paths(
+    venue_id: int, session: SessionDep, _key: AdminKey, if_match: IfMatchDep, response: Response
+) -> PathGraphRead:
+    stored = navigation.generate_from_led_grid(session, venue_id, if_match)
+    response.headers["ETag"] = map_etag(stored.map_version)
+    return _graph_read(stored)
+
+
+@router.post(
+    "/routes",
+    response_model=RouteRead,
+    summary="Route from a point or fix to an LED, node or point",
+    description="An unreachable target is a 200 with success=false and the reason; a start outside the venue is 422.",
+)
+def plan_route(venue_id: int, body: RouteRequest, session: SessionDep, _key: ViewerKey) -> RouteRead:
+    if body.start is not None:
+        start = (body.start.x_m, body.start.y_m)
+    else:
+        assert body.from_fix is not None
+        start = (body.from_fix.position["x_m"], body.from_fix.position["y_m"])
+    target = navigation.RouteTarget(
+        led_id=body.to.led_id,
+        beacon=None if body.to.beacon is None else (body.to.beacon.scheme, body.to.beacon.value),
+        node=body.to.node,
+        point=None if body.to.point is None else (body.to.point.x_m, body.to.point.y_m),
+    )
+    route, resolved = navigation.plan_route(session, venue_id, start, target, body.planner)
+    return RouteRead(
+        success=route.success,
+        planner=route.planner,
+        reason=route.reason,
+        target=resolved,
+        waypoints=[[x, y] for x, y in route.waypoints],
+        length_m=route.length_m,
+        join_distance_m=route.join_distance_m,
+        steps=[
+            RouteStep(
+                action=s.action, instruction=s.instruction, heading_deg=s.heading_deg, distance_m=s.distance_m,
+                turn_deg=s.turn_deg, start=list(s.start_xy), end=list(s.end_xy),
+            )  # fmt: skip
+            for s in route.steps
+        ],
+        geojson=route.to_geojson() if body.geojson else None,
+    )

@@ -1,0 +1,202 @@
+"""Path graphs (stored per venue, versioned with its LED map) and route planning on them."""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from threading import Lock
+from typing import Any, Literal
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.algorithms.navigation import (
+    Edge,
+    GraphIndex,
+    PathGraph,
+    Route,
+    grid_graph,
+    grid_lines_from_leds,
+    plan_graph,
+    plan_grid,
+    validate_graph,
+)
+from app.errors import InvalidInput, NotFound
+from app.persistence import models
+from app.services.venues import IfMatch, claim_map_version, get_venue, led_inside_venue
+
+Planner = Literal["graph", "grid"]
+
+
+@dataclass(frozen=True)
+class StoredGraph:
+    venue_id: int
+    map_version: int
+    source: str
+    graph: PathGraph
+    warnings: list[str]
+    components: list[list[str]]
+
+
+def _graph_from_row(row: models.PathGraph) -> PathGraph:
+    return PathGraph(
+        nodes={node.key: (node.x_m, node.y_m) for node in row.nodes},
+        edges=[Edge(edge.from_key, edge.to_key, edge.one_way) for edge in row.edges],
+    )
+
+
+def get_path_graph(session: Session, venue_id: int) -> StoredGraph:
+    venue = get_venue(session, venue_id)
+    row = session.scalar(select(models.PathGraph).where(models.PathGraph.venue_id == venue_id))
+    if row is None:
+        raise NotFound(
+            f"venue {venue_id} has no path graph yet: PUT one, or POST …/paths/generate to build it from the LED grid"
+        )
+    graph = _graph_from_row(row)
+    report = validate_graph(graph, size_x_m=venue.size_x_m, size_y_m=venue.size_y_m)
+    return StoredGraph(venue_id, venue.map_version, row.source, graph, report.warnings, report.components)
+
+
+def put_path_graph(
+    session: Session,
+    venue_id: int,
+    nodes: Sequence[Mapping[str, Any]],
+    edges: Sequence[Mapping[str, Any]],
+    if_match: IfMatch = None,
+    *,
+    source: str = "uploaded",
+) -> StoredGraph:
+    """Validate and store a venue's path graph, replacing any previous one (bumps the map version)."""
+    venue = get_venue(session, venue_id)
+    keys = [str(n["key"]) for n in nodes]
+    if len(set(keys)) != len(keys):
+        duplicates = sorted({k for k in keys if keys.count(k) > 1})
+        raise InvalidInput(f"node keys must be unique; repeated: {', '.join(duplicates[:10])}")
+    try:
+        graph = PathGraph(
+            nodes={str(n["key"]): (float(n["x_m"]), float(n["y_m"])) for n in nodes},
+            edges=[Edge(str(e["from_key"]), str(e["to_key"]), bool(e.get("one_way", False))) for e in edges],
+        )
+    except ValueError as error:
+        raise InvalidInput(f"bad path graph: {error}") from error
+    report = validate_graph(graph, size_x_m=venue.size_x_m, size_y_m=venue.size_y_m)
+    if report.errors:
+        raise InvalidInput(
+            f"{len(report.errors)} problem(s) in the path graph: " + "; ".join(report.errors[:5]),
+            errors=[{"message": m} for m in report.errors],
+        )
+    claim_map_version(session, venue, if_match, required=False)
+    old = session.scalar(select(models.PathGraph).where(models.PathGraph.venue_id == venue_id))
+    if old is not None:
+        session.delete(old)
+        session.flush()
+    row = models.PathGraph(venue_id=venue_id, source=source)
+    row.nodes = [models.PathNode(key=k, x_m=x, y_m=y) for k, (x, y) in graph.nodes.items()]
+    row.edges = [models.PathEdge(from_key=e.from_key, to_key=e.to_key, one_way=e.one_way) for e in graph.edges]
+    session.add(row)
+    session.commit()
+    return StoredGraph(venue_id, venue.map_version, source, graph, report.warnings, report.components)
+
+
+def generate_from_led_grid(session: Session, venue_id: int, if_match: IfMatch = None) -> StoredGraph:
+    """Paper A's safe paths: the grid lines through the venue's LEDs, between the outer ones."""
+    venue = get_venue(session, venue_id)
+    xs, ys = _led_grid_lines(venue)
+    graph = grid_graph(xs, ys)
+    nodes = [{"key": k, "x_m": x, "y_m": y} for k, (x, y) in graph.nodes.items()]
+    edges = [{"from_key": e.from_key, "to_key": e.to_key, "one_way": e.one_way} for e in graph.edges]
+    return put_path_graph(session, venue_id, nodes, edges, if_match, source="led_grid")
+
+
+def _led_grid_lines(venue: models.Venue) -> tuple[list[float], list[float]]:
+    if len(venue.leds) < 4:
+        raise InvalidInput(f"venue {venue.id} has {len(venue.leds)} LED(s); a grid needs at least 2 × 2")
+    try:
+        xs, ys = grid_lines_from_leds([(led.x_m, led.y_m) for led in venue.leds])
+    except ValueError as error:
+        raise InvalidInput(f"the LEDs of venue {venue.id} do not form a grid: {error}") from error
+    return list(xs), list(ys)
+
+
+# --- routes ----------------------------------------------------------------------------------------
+
+_INDEX_CACHE: OrderedDict[tuple[int, int], GraphIndex] = OrderedDict()
+_INDEX_CACHE_SIZE = 64
+_INDEX_LOCK = Lock()
+
+
+def _graph_index(stored: StoredGraph, venue: models.Venue) -> GraphIndex:
+    """GraphIndex per (venue, map version): built once, reused until the map changes."""
+    key = (stored.venue_id, stored.map_version)
+    with _INDEX_LOCK:
+        index = _INDEX_CACHE.get(key)
+        if index is not None:
+            _INDEX_CACHE.move_to_end(key)
+            return index
+    index = GraphIndex(stored.graph, size_x_m=venue.size_x_m, size_y_m=venue.size_y_m)
+    with _INDEX_LOCK:
+        _INDEX_CACHE[key] = index
+        while len(_INDEX_CACHE) > _INDEX_CACHE_SIZE:
+            _INDEX_CACHE.popitem(last=False)
+    return index
+
+
+@dataclass(frozen=True)
+class RouteTarget:
+    led_id: int | None = None
+    beacon: tuple[str, int] | None = None
+    node: str | None = None
+    point: tuple[float, float] | None = None
+
+
+def plan_route(
+    session: Session, venue_id: int, start_xy: tuple[float, float], target: RouteTarget, planner: Planner = "graph"
+) -> tuple[Route, dict[str, Any]]:
+    """Plan a route; returns the route and a description of the resolved target."""
+    venue = get_venue(session, venue_id)
+    if not led_inside_venue(venue, start_xy[0], start_xy[1], 0.0):
+        raise InvalidInput(
+            f"the start ({start_xy[0]}, {start_xy[1]}) m lies outside venue {venue_id} "
+            f"({venue.size_x_m} × {venue.size_y_m} m)"
+        )
+    target_xy, resolved = _resolve_target(session, venue, target)
+    if planner == "grid":
+        if target.node is not None and target_xy is None:
+            raise InvalidInput("the grid planner routes to LEDs or points, not to node keys")
+        xs, ys = _led_grid_lines(venue)
+        route = plan_grid(
+            start_xy, target_xy, xs, ys, size_x_m=venue.size_x_m, size_y_m=venue.size_y_m,
+            y_axis_azimuth_deg=venue.y_axis_azimuth_deg,
+        )  # fmt: skip
+        return route, resolved
+    stored = get_path_graph(session, venue_id)
+    index = _graph_index(stored, venue)
+    goal: str | tuple[float, float] = target.node if target.node is not None else target_xy  # type: ignore[assignment]
+    if target.node is not None and target.node not in stored.graph.nodes:
+        raise NotFound(f"node {target.node!r} is not in the path graph of venue {venue_id}")
+    route = plan_graph(index, start_xy, goal, y_axis_azimuth_deg=venue.y_axis_azimuth_deg)
+    return route, resolved
+
+
+def _resolve_target(
+    session: Session, venue: models.Venue, target: RouteTarget
+) -> tuple[tuple[float, float] | None, dict[str, Any]]:
+    if target.led_id is not None:
+        led = session.get(models.Led, target.led_id)
+        if led is None or led.venue_id != venue.id:
+            raise NotFound(f"LED {target.led_id} does not exist in venue {venue.id}")
+        return (led.x_m, led.y_m), {"kind": "led", "led_id": led.id, "x_m": led.x_m, "y_m": led.y_m}
+    if target.beacon is not None:
+        scheme, value = target.beacon
+        led = next((l for l in venue.leds if (l.beacon_scheme, l.beacon_value) == (scheme, value)), None)
+        if led is None:
+            raise NotFound(f"no LED with beacon {scheme} {value} in venue {venue.id}")
+        return (led.x_m, led.y_m), {"kind": "led", "led_id": led.id, "x_m": led.x_m, "y_m": led.y_m}
+    if target.node is not None:
+        return None, {"kind": "node", "node": target.node}
+    assert target.point is not None
+    x, y = target.point
+    if not led_inside_venue(venue, x, y, 0.0):
+        raise InvalidInput(f"the target ({x}, {y}) m lies outside venue {venue.id}")
+    return (x, y), {"kind": "point", "x_m": x, "y_m": y}

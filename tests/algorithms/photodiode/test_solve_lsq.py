@@ -1,0 +1,205 @@
+"""Our weighted least-squares solver: exactness, efficiency vs the CRLB, the rectangle twin, tilt,
+calibrated units, a blocked LED among 5, degenerate and malformed input, timing."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from app.algorithms import geometry
+from app.algorithms.photodiode.channel import LedEmitter, received_power
+from app.algorithms.photodiode.crlb import position_crlb
+from app.algorithms.photodiode.noise import sigma_for_snr
+from app.algorithms.photodiode.solve_lsq import solve_lsq
+from app.simulation.photodiode import (
+    PAPER_C_ROOM_SIZE_M,
+    paper_c_leds,
+    paper_c_receiver,
+    paper_c_test_grid,
+    simulate_powers,
+)
+
+ROOM = PAPER_C_ROOM_SIZE_M
+#: a "handheld" height prior that excludes the rectangle's twin for receivers up to 1.25 m (the twins of
+#: Paper C's grid points at ≤ 1.25 m all lie above 2.3 m)
+PRIOR = (0.0, 2.0)
+
+
+def five_leds():
+    return paper_c_leds() + (LedEmitter.from_half_power_angle((1.5, 1.5, 4.0), 5.0, 60.0, code_index=4),)
+
+
+def test_noise_free_fix_is_exact_under_the_prior():
+    leds, rx = paper_c_leds(), paper_c_receiver()
+    grid = paper_c_test_grid()
+    grid = grid[grid[:, 2] <= 1.25]
+    power = received_power(grid, leds, rx)
+    for p, truth in zip(power, grid):
+        fix = solve_lsq(p, leds, rx, room_size_m=ROOM, z_range_m=PRIOR)
+        assert fix.success, fix.reason
+        np.testing.assert_allclose(fix.position_m, truth, atol=1e-7)  # noise-free: LM converges to ~1e-9 m
+
+
+def test_rectangle_twin_is_reported_as_ambiguous_without_a_prior():
+    leds, rx = paper_c_leds(), paper_c_receiver()
+    p = received_power([2.0, 0.5, 0.25], leds, rx)[0]
+    fix = solve_lsq(p, leds, rx, room_size_m=ROOM)
+    assert not fix.success and fix.position_m is None
+    assert "ambiguous" in fix.reason and "1.647" in fix.reason  # the twin at (1.647, 1.206, 2.898)
+    # a fifth LED off the rectangle breaks the twin
+    leds5 = five_leds()
+    fix5 = solve_lsq(received_power([2.0, 0.5, 0.25], leds5, rx)[0], leds5, rx, room_size_m=ROOM)
+    assert fix5.success
+    np.testing.assert_allclose(fix5.position_m, [2.0, 0.5, 0.25], atol=1e-7)
+
+
+def test_error_tracks_the_crlb():
+    """Seeded Monte Carlo at 40 dB per-LED SNR: RMS error / sqrt(tr CRLB) over 6 points × 60 trials."""
+    rng = np.random.default_rng(2024)
+    leds, rx = paper_c_leds(), paper_c_receiver()
+    points = np.array([[0.5, 0.5, 0.25], [1.5, 1.0, 0.5], [2.5, 2.0, 0.75], [1.0, 1.5, 1.0], [2.0, 2.5, 0.5],
+                       [1.5, 1.5, 0.25]])
+    ratios = []
+    for truth in points:
+        p0 = received_power(truth, leds, rx)[0]
+        sig = sigma_for_snr(p0, 40.0)
+        bound = position_crlb(truth, leds, rx, sig).rms_m
+        errs = []
+        for _ in range(60):
+            fix = solve_lsq(p0 + sig * rng.standard_normal(4), leds, rx, sigmas=sig, room_size_m=ROOM, z_range_m=PRIOR)
+            assert fix.success, fix.reason
+            errs.append(np.sum((fix.position_m - truth) ** 2))
+        ratios.append(np.sqrt(np.mean(errs)) / bound)
+    mean_ratio = float(np.mean(ratios))
+    print(f"lsq RMS error / CRLB per point: {np.round(ratios, 2)}, mean {mean_ratio:.2f}")
+    # measured ≈ 1.0 (ML is efficient at 40 dB); 60 trials give ±10 % on an RMS, so 1.5× is a safe ceiling
+    assert mean_ratio < 1.5
+
+
+def test_covariance_and_crlb_are_reported():
+    rng = np.random.default_rng(1)
+    leds, rx = paper_c_leds(), paper_c_receiver()
+    truth = np.array([1.0, 2.0, 0.5])
+    s = simulate_powers(truth, leds, rx, rng, snr_db=40.0)
+    fix = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM, z_range_m=PRIOR)
+    assert fix.success and fix.covariance_m2.shape == (3, 3)
+    bound = position_crlb(truth, leds, rx, s.sigmas[0]).rms_m
+    assert fix.crlb_m == pytest.approx(bound, rel=0.05)  # evaluated at the fix, cm away from the truth
+    assert np.sqrt(np.trace(fix.covariance_m2)) == pytest.approx(fix.crlb_m, rel=1e-9)
+
+
+def test_known_height_two_unknowns():
+    leds, rx = paper_c_leds(), paper_c_receiver()
+    truth = np.array([0.7, 2.1, 1.75])
+    fix = solve_lsq(received_power(truth, leds, rx)[0], leds, rx, height_m=1.75, room_size_m=ROOM)
+    assert fix.success
+    np.testing.assert_allclose(fix.position_m, truth, atol=1e-7)
+    assert fix.covariance_m2[2, 2] == 0.0  # z known: its row and column are zero
+
+
+def test_tilted_receiver_from_imu():
+    leds, rx = five_leds(), paper_c_receiver()
+    truth = np.array([1.8, 1.1, 0.9])
+    R = geometry.R_world_device_from_attitude(35.0, pitch_deg=12.0, roll_deg=-8.0)
+    p = received_power(truth, leds, rx, R_world_device=R)[0]
+    sig = sigma_for_snr(p, 50.0)
+    p_noisy = p + sig * np.random.default_rng(3).standard_normal(p.size)
+    fix = solve_lsq(p_noisy, leds, rx, sigmas=sig, R_world_device=R, room_size_m=ROOM)
+    assert fix.success, fix.reason
+    assert np.linalg.norm(fix.position_m - truth) < 4 * fix.crlb_m  # single draw within 4× the RMS bound
+    flat = solve_lsq(p_noisy, leds, rx, sigmas=sig, room_size_m=ROOM)  # ignoring the tilt
+    assert not flat.success or np.linalg.norm(flat.position_m - truth) > 10 * fix.crlb_m
+
+
+def test_calibrated_gains_in_arbitrary_units():
+    rx = paper_c_receiver()
+    base = five_leds()
+    from app.algorithms.photodiode.channel import effective_gain
+
+    counts_per_w = 3.7e9  # ADC counts per watt
+    cal = tuple(LedEmitter(position_m=l.position_m, gain_k=effective_gain(l, rx) * counts_per_w, order_m=1.0)
+                for l in base)
+    truth = np.array([2.4, 0.8, 1.1])
+    fix = solve_lsq(received_power(truth, base, rx)[0] * counts_per_w, cal, rx, room_size_m=ROOM)
+    assert fix.success
+    np.testing.assert_allclose(fix.position_m, truth, atol=1e-7)
+
+
+@pytest.mark.parametrize("blocked", [0, 2])
+def test_blocked_led_among_five_is_set_aside(blocked):
+    rng = np.random.default_rng(10 + blocked)
+    leds, rx = five_leds(), paper_c_receiver()
+    truth = np.array([1.0, 1.2, 0.8])
+    clean = received_power(truth, leds, rx)[0]
+    s = simulate_powers(truth, leds, rx, rng, snr_db=40.0, blocked_led=blocked, blocked_fraction=0.3)
+    fix = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM)
+    assert fix.success, fix.reason
+    assert list(fix.set_aside) == [blocked] and "inconsistent" in fix.set_aside[blocked]
+    assert np.linalg.norm(fix.position_m - truth) < 4 * fix.crlb_m  # clean 4-LED fix, within 4× its bound
+    assert clean[blocked] > 0
+
+
+def test_reflection_bias_set_aside_with_robust_loss_available():
+    rng = np.random.default_rng(4)
+    leds, rx = five_leds(), paper_c_receiver()
+    truth = np.array([2.1, 2.2, 0.6])
+    s = simulate_powers(truth, leds, rx, rng, snr_db=40.0, reflection_led=1, reflection_bias=0.25)
+    fix = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM)
+    assert fix.success and list(fix.set_aside) == [1]
+    # a reflection on the centre LED: setting it aside leaves the rectangle, whose twin is then reported
+    s = simulate_powers(truth, leds, rx, rng, snr_db=40.0, reflection_led=4, reflection_bias=0.25)
+    fix = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM)
+    assert not fix.success and "ambiguous" in fix.reason and 4 in fix.set_aside
+    fix = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM, z_range_m=PRIOR)
+    assert fix.success and list(fix.set_aside) == [4]
+    from app.algorithms.photodiode.solve_lsq import LsqParams
+
+    robust = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM,
+                       params=LsqParams(loss="soft_l1", consensus=False), z_range_m=PRIOR)
+    assert robust.success and not robust.set_aside
+    err = np.linalg.norm(robust.position_m - truth)
+    print(f"soft_l1 with a +25 % reflection on the centre LED, no consensus: error {err * 100:.2f} cm")
+    assert err < 0.10  # the outlier is down-weighted, not removed: a few cm, far below the 25 % bias effect
+
+
+def test_degenerate_and_failing_inputs_are_reported():
+    rx = paper_c_receiver()
+    line = [LedEmitter(position_m=(x, 1.5, 4.0), power_w=5.0) for x in (0.0, 1.5, 3.0)]
+    p = received_power([1.0, 1.0, 1.0], line, rx)[0]
+    fix = solve_lsq(p, line, rx, room_size_m=ROOM)
+    assert not fix.success and "collinear" in fix.reason and fix.position_m is None
+    leds = paper_c_leds()
+    out_of_view = solve_lsq(received_power([1.5, 1.5, 4.5], leds, rx)[0], leds, rx)  # above the LEDs: all zero
+    assert not out_of_view.success and "0 LEDs with signal" in out_of_view.reason
+    some = received_power([1.0, 1.0, 1.0], leds, rx)[0]
+    some[[0, 1]] = [0.0, -1e-9]
+    fix = solve_lsq(some, leds, rx)
+    assert not fix.success and set(fix.set_aside) == {0, 1}
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_non_finite_powers_raise(bad):
+    leds, rx = paper_c_leds(), paper_c_receiver()
+    p = received_power([1.0, 1.0, 1.0], leds, rx)[0]
+    p[1] = bad
+    with pytest.raises(ValueError, match="powers"):
+        solve_lsq(p, leds, rx)
+    with pytest.raises(ValueError, match="sigmas"):
+        solve_lsq(np.abs(np.nan_to_num(p, posinf=1e-6)), leds, rx, sigmas=[1, 1, 0, 1])
+
+
+def test_timing_per_fix():
+    rng = np.random.default_rng(0)
+    leds, rx = paper_c_leds(), paper_c_receiver()
+    grid = paper_c_test_grid()
+    grid = grid[grid[:, 2] <= 1.25]
+    s = simulate_powers(grid, leds, rx, rng, snr_db=40.0)
+    solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM, z_range_m=PRIOR)  # warm-up
+    t0 = time.perf_counter()
+    for p, sig in zip(s.measured, s.sigmas):
+        solve_lsq(p, leds, rx, sigmas=sig, room_size_m=ROOM, z_range_m=PRIOR)
+    per_fix_ms = (time.perf_counter() - t0) / len(grid) * 1e3
+    print(f"lsq: {per_fix_ms:.2f} ms per fix (Paper C scene, 4 LEDs, 40 dB, with ambiguity check)")
+    assert per_fix_ms < 50.0  # generous ceiling for a shared CI core; the measured value is in the report
