@@ -47,8 +47,9 @@ Implementation (speed; the decisions are those of the direct computation):
   codebook is the same for every frame;
 * the refinement evaluates the box filter for all its phases and exposures at once: g is piecewise
   linear in t, with kinks at the slot edges a·τ and at a·τ − T_exp (mod P), so linear interpolation
-  between those knots (:func:`_box_knots`, cached) is exact; the closed form of :meth:`BeaconWaveform.mean_level`, vectorised over patterns (:func:`_mean_levels`),
-  gives the knots, the zero-exposure case and the tone templates;
+  between those knots (:func:`_box_knots`, cached) is exact; the closed form of
+  :meth:`BeaconWaveform.mean_level`, vectorised over patterns (:func:`_mean_levels`), gives the knots,
+  the zero-exposure case and the tone templates;
 * bit-flip check: flipping bit i swaps its Manchester pair, which changes every window mean by
   ±(Λ_i(r1) − Λ_i(r0)) / T_exp with Λ_i a tent over the pair's two slots — all flips scored at once;
 * the tone periodogram on its grid f_i = f_lo + i·Δf, Δf = 1 / (8 · span), is an FFT of length
