@@ -277,6 +277,7 @@ def bench_http(config: BenchConfig, rng: np.random.Generator, workdir: Path) -> 
     from app.services import api_keys, cameras
     from app.services.demo import load_demo
 
+    workdir.mkdir(parents=True, exist_ok=True)
     database = workdir / f"bench-{uuid.uuid4().hex[:8]}.sqlite3"
     settings = Settings(database_url=f"sqlite:///{database}", log_json=True, log_level="WARNING")
     engine = make_engine(settings.database_url)

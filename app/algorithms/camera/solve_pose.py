@@ -210,6 +210,83 @@ def _residuals(
     return np.concatenate(parts)
 
 
+def _R_world_cam_batch(params: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:
+    """:func:`_R_world_cam` for a batch of parameter vectors (B, 6) → (B, 3, 3)."""
+    B = params.shape[0]
+    a, th, ph = -params[:, 3], params[:, 4], params[:, 5]
+    ca, sa, ct, st, cp, sp = np.cos(a), np.sin(a), np.cos(th), np.sin(th), np.cos(ph), np.sin(ph)
+    Rz = np.zeros((B, 3, 3))
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = ca, -sa, sa, ca, 1.0
+    Rx = np.zeros((B, 3, 3))
+    Rx[:, 0, 0], Rx[:, 1, 1], Rx[:, 1, 2], Rx[:, 2, 1], Rx[:, 2, 2] = 1.0, ct, -st, st, ct
+    Ry = np.zeros((B, 3, 3))
+    Ry[:, 0, 0], Ry[:, 0, 2], Ry[:, 1, 1], Ry[:, 2, 0], Ry[:, 2, 2] = cp, sp, 1.0, -sp, cp
+    return Rz @ Rx @ Ry @ camera.R_device_cam
+
+
+def _residuals_batch(
+    params: np.ndarray,
+    data: _Data,
+    idx: np.ndarray,
+    camera: CameraIntrinsics,
+    imu: ImuAttitude | None,
+    use_heading: bool,
+    s: _Settings,
+) -> np.ndarray:
+    """:func:`_residuals` for a batch of parameter vectors (B, 6) → (B, M), in one vectorised pass.
+
+    Same model term by term (pinhole centres through the linearised lens, disc diameters of
+    :func:`_disc_diameter_px`, IMU priors); it exists so the Jacobian costs one call, not six.
+    """
+    R = _R_world_cam_batch(params, camera)  # (B, 3, 3)
+    # p_cam = R_world_camᵀ (P − t), per batch entry: (B, n, 3)
+    diff = data.P_world_m[idx][None, :, :] - params[:, None, :3]
+    p_c = np.einsum("bnk,bkj->bnj", diff, R)
+    z = np.maximum(p_c[:, :, 2], MIN_DEPTH_M)
+    xn, yn = p_c[:, :, 0] / z, p_c[:, :, 1] / z
+    J_pix = data.J_pix[idx]  # (n, 2, 2)
+    dxy = np.stack([xn, yn], axis=2) - data.xy_norm[idx][None]
+    centre_err = np.einsum("nij,bnj->bni", J_pix, dxy)
+    # disc diameters (see _disc_diameter_px), e = rows 0, 1 of R_world_cam
+    half = 0.5 * data.D_m[idx][None, :] / z
+    e00, e01, e02 = R[:, 0, 0][:, None], R[:, 0, 1][:, None], R[:, 0, 2][:, None]
+    e10, e11, e12 = R[:, 1, 0][:, None], R[:, 1, 1][:, None], R[:, 1, 2][:, None]
+    N = np.empty(z.shape + (2, 2))
+    N[..., 0, 0] = half * (e00 - xn * e02)
+    N[..., 0, 1] = half * (e10 - xn * e12)
+    N[..., 1, 0] = half * (e01 - yn * e02)
+    N[..., 1, 1] = half * (e11 - yn * e12)
+    A = np.einsum("nij,bnjk->bnik", J_pix, N)
+    a, b, c, d = A[..., 0, 0], A[..., 0, 1], A[..., 1, 0], A[..., 1, 1]
+    det = np.abs(a * d - b * c)
+    if data.diameter_model == "area_equivalent":
+        d_pred = 2.0 * np.sqrt(det)
+    else:
+        fro2 = a * a + b * b + c * c + d * d
+        d_pred = 2.0 * np.sqrt(0.5 * (fro2 + np.sqrt(np.maximum(fro2 * fro2 - 4.0 * det * det, 0.0))))
+    parts = [
+        centre_err.reshape(params.shape[0], -1) / s.pixel_sigma_px,
+        (d_pred - data.d_px[idx][None, :]) / s.diameter_sigma_px,
+    ]
+    if imu is not None:
+        parts.append(_wrap_rad(params[:, 4:5] - math.radians(imu.pitch_deg)) / s.tilt_sigma_rad)
+        parts.append(_wrap_rad(params[:, 5:6] - math.radians(imu.roll_deg)) / s.tilt_sigma_rad)
+        if use_heading and imu.heading_deg is not None:
+            parts.append(_wrap_rad(params[:, 3:4] - math.radians(imu.heading_deg)) / s.heading_sigma_rad)
+    return np.concatenate(parts, axis=1)
+
+
+#: forward-difference steps of the Jacobian: 1 µm in position, 1 µrad in angle
+_JAC_STEPS = np.array([1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6])
+
+
+def _jacobian(params, data, idx, camera, imu, use_heading, s) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """Forward-difference Jacobian (M, 6) of the residuals from one batched evaluation of 7 points."""
+    batch = np.vstack([params, params + np.diag(_JAC_STEPS)])
+    r = _residuals_batch(batch, data, idx, camera, imu, use_heading, s)
+    return ((r[1:] - r[0]) / _JAC_STEPS[:, None]).T
+
+
 def _params_from_R_t(R_world_cam: np.ndarray, t_world_cam_m: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:
     # R_world_device = R_world_cam · R_device_camᵀ, then the inverse of Rz(−ψ)Rx(θ)Ry(φ)
     heading, pitch, roll = geometry.attitude_from_R_world_device(R_world_cam @ camera.R_device_cam.T)
@@ -318,9 +395,14 @@ def _refine(params0, data, idx, camera, imu, use_heading, s):
     return least_squares(
         _residuals,
         params0,
+        jac=_jacobian,
         args=(data, idx, camera, imu, use_heading, s),
         method="lm",
         x_scale=np.array([0.1, 0.1, 0.1, 0.01, 0.01, 0.01]),
+        # stop once the χ² cost changes by < 1e-6 relative, or the step is < 1e-6 of the scaled
+        # parameters (≈ 0.1 µm, 0.01 µrad): far below the noise, and 2–3× fewer iterations
+        ftol=1e-6,
+        xtol=1e-6,
         max_nfev=400,
     )
 

@@ -10,8 +10,10 @@ from pydantic import ValidationError
 
 from app.api.deps import DeviceKey, SessionDep, SettingsDep
 from app.api.schemas.camera_fixes import CameraFixRequest
+from app.algorithms.photodiode.channel import Receiver
 from app.api.schemas.fixes import FixRead
-from app.services import camera_fixes
+from app.api.schemas.pd_fixes import PdFixRequest
+from app.services import camera_fixes, pd_fixes
 
 router = APIRouter(prefix="/venues/{venue_id}/fixes", tags=["fixes"])
 
@@ -69,3 +71,33 @@ def _to_params(request: CameraFixRequest) -> camera_fixes.CameraFixParams:
         solver=request.solver, centre=request.centre, raw_width_px=request.width_px,
         raw_height_px=request.height_px, device_id=request.device_id, timestamp=request.timestamp,
     )  # fmt: skip
+
+
+@router.post(
+    "/pd",
+    response_model=FixRead,
+    summary="Fix from photodiode powers (or a raw CDMA sample stream)",
+    description="Too few usable LEDs or an ambiguous geometry is a 200 with `position: null` and the reason.",
+)
+def pd_fix(venue_id: int, body: PdFixRequest, session: SessionDep, _key: DeviceKey) -> FixRead:
+    readings = [
+        pd_fixes.PowerReading(
+            led_id=m.led_id, beacon=None if m.beacon is None else (m.beacon.scheme, m.beacon.value),
+            power=m.power, sigma=m.sigma,
+        )  # fmt: skip
+        for m in body.measurements or []
+    ]
+    stream = None
+    if body.samples is not None:
+        s = body.samples
+        stream = pd_fixes.SampleStream(s.sample_rate_hz, s.chip_rate_hz, s.values, s.code_scheme, s.code_length, s.asynchronous)
+    r = body.receiver
+    params = pd_fixes.PdFixParams(
+        readings=readings, stream=stream, solver=body.solver, known_height_m=body.known_height_m,
+        max_height_m=body.max_height_m, seed=body.seed, device_id=body.device_id, timestamp=body.timestamp,
+        receiver=Receiver(area_m2=r.area_m2, fov_deg=r.fov_deg, filter_gain=r.filter_gain,
+                          concentrator_index=r.concentrator_index, responsivity_a_per_w=r.responsivity_a_per_w),
+        pitch_deg=None if body.imu is None else body.imu.pitch_deg,
+        roll_deg=None if body.imu is None else body.imu.roll_deg,
+    )  # fmt: skip
+    return FixRead.model_validate(pd_fixes.locate_from_pd(session, venue_id, params))

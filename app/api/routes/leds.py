@@ -12,6 +12,7 @@ from pydantic import TypeAdapter, ValidationError
 
 from app.api.deps import AdminKey, IfMatchDep, SessionDep, ViewerKey, map_etag
 from app.api.schemas.leds import LedCreate, LedMapPut, LedMapRead, LedRead, LedUpdate
+from app.api.schemas.pd_fixes import CalibrationRequest
 from app.errors import InvalidInput, UnsupportedMediaType
 from app.services import leds as led_service
 from app.services.led_csv import leds_to_csv, parse_led_csv
@@ -138,6 +139,31 @@ def create_led(
     led = led_service.create_led(session, venue_id, body.model_dump(), if_match)
     response.headers["ETag"] = map_etag(led.venue.map_version)
     return LedRead.model_validate(led)
+
+
+@router.post(
+    "/calibrate",
+    summary="Fit each LED's photodiode gain K and order m from a survey at known positions",
+    description="Stores the fit (bumping the map version) when `apply` and every LED could be fitted.",
+)
+def calibrate_leds(
+    venue_id: int, body: CalibrationRequest, session: SessionDep, _key: AdminKey, if_match: IfMatchDep, response: Response
+) -> dict[str, Any]:
+    from app.services import pd_fixes
+
+    survey = [
+        pd_fixes.SurveyPoint(
+            position_m=(p.x_m, p.y_m, p.z_m),
+            readings=[
+                pd_fixes.PowerReading(m.led_id, None if m.beacon is None else (m.beacon.scheme, m.beacon.value), m.power)
+                for m in p.measurements
+            ],
+        )
+        for p in body.survey
+    ]
+    result = pd_fixes.calibrate_venue(session, venue_id, survey, fov_deg=body.fov_deg, apply=body.apply, if_match=if_match)
+    response.headers["ETag"] = map_etag(result["map_version"])
+    return result
 
 
 @router.get("/{led_id}", response_model=LedRead, summary="Read one LED")

@@ -47,7 +47,9 @@ def test_komine_bound_magnitude_paper_c_room():
     budget = komine_noise(received_power(p, leds, rx)[0], rx, bandwidth_hz=1e6)
     out = position_crlb(p, leds, rx, budget.sigma_power_w)
     print(f"CRLB at (1.5, 1.5, 1.0), Komine, B = 1 MHz, 5 W: {out.rms_m * 100:.3f} cm")
-    assert 1e-4 < out.rms_m < 0.05  # sub-mm to cm: 5 W LEDs at 1 MHz are far better than §6's 1 W case
+    # measured 2.0 cm: background-shot-limited (I_bg = 5.1 mA), corner LEDs 2.5–3.5 m away, no concentrator;
+    # §6 quotes 2 cm for 1 W with a 1.5-index concentrator and closer LEDs — same order, as it should be
+    assert 0.005 < out.rms_m < 0.05
 
 
 def test_unidentifiable_geometry_gives_infinite_bound():

@@ -159,9 +159,12 @@ def test_reflection_bias_set_aside_with_robust_loss_available():
     robust = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM,
                        params=LsqParams(loss="soft_l1", consensus=False), z_range_m=PRIOR)
     assert robust.success and not robust.set_aside
-    err = np.linalg.norm(robust.position_m - truth)
-    print(f"soft_l1 with a +25 % reflection on the centre LED, no consensus: error {err * 100:.2f} cm")
-    assert err < 0.10  # the outlier is down-weighted, not removed: a few cm, far below the 25 % bias effect
+    plain = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM, z_range_m=PRIOR,
+                      params=LsqParams(consensus=False, max_reduced_chi2=1e9))
+    err, err_plain = (np.linalg.norm(f.position_m - truth) for f in (robust, plain))
+    print(f"+25 % reflection on the centre LED, no consensus: soft_l1 {err * 100:.2f} cm, plain {err_plain * 100:.2f} cm")
+    # measured 9.5 vs 22.5 cm: the robust loss down-weights but does not remove the outlier (consensus does)
+    assert err < 0.6 * err_plain
 
 
 def test_degenerate_and_failing_inputs_are_reported():

@@ -1,0 +1,134 @@
+"""POST /v1/venues/{id}/fixes/pd and /leds/calibrate on Paper C's room (simulate → solve → compare)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from app.persistence.session import make_session_factory, session_scope
+from app.services.demo import load_demo
+from app.simulation.photodiode import paper_c_leds, paper_c_receiver, simulate_cdma_stream, simulate_powers
+from tests.api.conftest import assert_problem, snapshot
+from tests.conftest import Keys
+
+
+@pytest.fixture
+def room_c(client: TestClient, keys: Keys, database) -> dict[str, Any]:
+    with session_scope(make_session_factory(database.engine)) as session:
+        load_demo(session, make_keys=False)
+    venue = next(v for v in client.get("/v1/venues", headers=keys.viewer).json()["items"] if v["name"] == "Paper C room")
+    leds = client.get(f"/v1/venues/{venue['id']}/leds", headers=keys.viewer).json()["leds"]
+    # the demo map lists the corners in the order of paper_c_leds(): (0,0), (3,0), (3,3), (0,3)
+    assert [(l["x_m"], l["y_m"]) for l in leds] == [(0, 0), (3, 0), (3, 3), (0, 3)]
+    return {"venue": venue, "leds": leds}
+
+
+def _measure(room: dict, position: tuple[float, float, float], seed: int, snr_db: float = 40.0) -> list[dict]:
+    samples = simulate_powers(np.array([position]), paper_c_leds(), paper_c_receiver(), np.random.default_rng(seed), snr_db=snr_db)
+    return [
+        {"led_id": led["id"], "power": float(p), "sigma": float(s)}
+        for led, p, s in zip(room["leds"], samples.measured[0], samples.sigmas[0], strict=True)
+    ]
+
+
+def lsq_crlb_m(client: TestClient, keys: Keys, room: dict) -> float:
+    """The CRLB the service reports for the test point (40 dB)."""
+    fix = _fix(client, keys, room["venue"]["id"], {"measurements": _measure(room, (1.0, 2.0, 0.75), 3)}).json()
+    return fix["uncertainty"]["crlb_m"]
+
+
+def _fix(client: TestClient, keys: Keys, venue_id: int, body: dict) -> Any:
+    return client.post(f"/v1/venues/{venue_id}/fixes/pd", json=body, headers=keys.device)
+
+
+@pytest.mark.parametrize("solver", ["lsq", "trilateration", "immune"])
+def test_pd_fix_from_powers(client: TestClient, keys: Keys, room_c: dict, solver: str) -> None:
+    truth = np.array([1.0, 2.0, 0.75])
+    response = _fix(client, keys, room_c["venue"]["id"], {"measurements": _measure(room_c, tuple(truth), 3), "solver": solver, "seed": 4})
+    assert response.status_code == 200, response.text
+    fix = response.json()
+    assert fix["modality"] == "pd" and fix["method"] == solver
+    assert fix["position"] is not None, fix["no_fix_reason"]
+    error = np.linalg.norm(np.array([fix["position"][k] for k in ("x_m", "y_m", "z_m")]) - truth)
+    crlb = lsq_crlb_m(client, keys, room_c)
+    # lsq is efficient (RMS ≈ CRLB in the algorithm tests): one draw lies within 4 × the bound with
+    # ~99.9 % probability; the baselines are allowed 15 × (immune: its 8-bit grid alone is 1.2 cm)
+    assert error < (4 if solver == "lsq" else 15) * crlb, (solver, error, crlb)
+    if solver == "lsq":
+        assert all(l["used"] and l["snr_db"] > 30 for l in fix["leds"])
+
+
+def test_known_height_and_beacons(client: TestClient, keys: Keys, room_c: dict) -> None:
+    truth = np.array([2.2, 0.8, 1.5])
+    measurements = _measure(room_c, tuple(truth), 5)
+    by_beacon = [{"beacon": led["beacon"], "power": m["power"], "sigma": m["sigma"]} for led, m in zip(room_c["leds"], measurements, strict=True)]
+    fix = _fix(client, keys, room_c["venue"]["id"], {"measurements": by_beacon, "known_height_m": 1.5}).json()
+    assert fix["position"]["z_m"] == pytest.approx(1.5)
+    assert np.hypot(fix["position"]["x_m"] - 2.2, fix["position"]["y_m"] - 0.8) < 0.03
+
+
+def test_raw_cdma_stream_is_despread(client: TestClient, keys: Keys, room_c: dict) -> None:
+    truth = np.array([1.2, 1.7, 0.5])
+    stream = simulate_cdma_stream(truth, paper_c_leds(), paper_c_receiver(), np.random.default_rng(8), ambient_w=2e-6,
+                                  sigma_sample_w=2e-9, n_periods=20)  # fmt: skip
+    body = {"samples": {"sample_rate_hz": stream.sample_rate_hz, "chip_rate_hz": stream.chip_rate_hz,
+                        "values": stream.samples.tolist(), "code_scheme": "walsh", "code_length": 8}}  # fmt: skip
+    response = _fix(client, keys, room_c["venue"]["id"], body)
+    assert response.status_code == 200, response.text
+    fix = response.json()
+    assert fix["position"] is not None, fix["no_fix_reason"]
+    error = np.linalg.norm(np.array([fix["position"][k] for k in ("x_m", "y_m", "z_m")]) - truth)
+    assert error < 0.05, fix
+
+
+def test_too_few_leds_is_a_reported_no_fix(client: TestClient, keys: Keys, room_c: dict) -> None:
+    two = _measure(room_c, (1.0, 1.0, 1.0), 9)[:2]
+    response = _fix(client, keys, room_c["venue"]["id"], {"measurements": two})
+    assert response.status_code == 200
+    fix = response.json()
+    assert fix["position"] is None and fix["no_fix_reason"]
+
+
+def test_bad_pd_input_is_4xx(client: TestClient, keys: Keys, room_c: dict) -> None:
+    venue_id = room_c["venue"]["id"]
+    good = _measure(room_c, (1.0, 1.0, 1.0), 10)
+    assert_problem(_fix(client, keys, venue_id, {"measurements": [{**good[0], "power": -1}] + good[1:]}), 422)
+    assert_problem(_fix(client, keys, venue_id, {"measurements": [{**good[0], "led_id": 9999}] + good[1:]}), 404, "9999")
+    assert_problem(_fix(client, keys, venue_id, {"measurements": [good[0], good[0], good[1]]}), 422, "twice")
+    assert_problem(_fix(client, keys, venue_id, {}), 422)
+    assert_problem(_fix(client, keys, venue_id, {"measurements": good, "solver": "oracle"}), 422)
+    nan = '{"measurements": [{"led_id": %d, "power": NaN}]}' % good[0]["led_id"]
+    response = client.post(f"/v1/venues/{venue_id}/fixes/pd", content=nan, headers={**keys.device, "content-type": "application/json"})
+    assert_problem(response, 422)
+    assert_problem(_fix(client, keys, venue_id, {"measurements": good, "known_height_m": 9}), 422, "height")
+
+
+def test_calibration_recovers_gain_and_order_and_stores_them(client: TestClient, keys: Keys, room_c: dict) -> None:
+    rng = np.random.default_rng(21)
+    positions = np.array([[x, y, z] for x in (0.5, 1.5, 2.5) for y in (0.5, 1.5, 2.5) for z in (0.5, 1.5)])
+    samples = simulate_powers(positions, paper_c_leds(), paper_c_receiver(), rng, snr_db=40.0)
+    survey = [
+        {"x_m": float(p[0]), "y_m": float(p[1]), "z_m": float(p[2]),
+         "measurements": [{"led_id": led["id"], "power": float(w)} for led, w in zip(room_c["leds"], row, strict=True)]}
+        for p, row in zip(positions, samples.measured, strict=True)
+    ]  # fmt: skip
+    venue_id = room_c["venue"]["id"]
+    before = snapshot(client, keys, venue_id)
+    dry = client.post(f"/v1/venues/{venue_id}/leds/calibrate", json={"survey": survey, "apply": False}, headers=keys.admin)
+    assert dry.status_code == 200, dry.text
+    assert dry.json()["stored"] is False and snapshot(client, keys, venue_id) == before
+    result = client.post(f"/v1/venues/{venue_id}/leds/calibrate", json={"survey": survey}, headers=keys.admin).json()
+    assert result["success"] and result["stored"]
+    # truth: m = 1 (θ½ = 60°); K = (m + 1) A Pt / (2π) = 2 · 1e-4 · 5 / (2π) W·m²
+    k_true = 2 * 1e-4 * 5 / (2 * np.pi)
+    for led in result["leds"]:
+        assert led["order_m"] == pytest.approx(1.0, abs=0.05) and led["gain_k"] == pytest.approx(k_true, rel=0.02)
+    stored = client.get(f"/v1/venues/{venue_id}/leds", headers=keys.viewer).json()
+    assert all(l["calibrated_gain"] is not None for l in stored["leds"]) and stored["map_version"] > before[2]["map_version"]
+    # a fix with the calibrated map still lands on the truth
+    fix = _fix(client, keys, venue_id, {"measurements": _measure(room_c, (1.0, 2.0, 0.75), 3)}).json()
+    assert np.linalg.norm(np.array([fix["position"][k] for k in ("x_m", "y_m", "z_m")]) - [1.0, 2.0, 0.75]) < 0.03
+    assert_problem(client.post(f"/v1/venues/{venue_id}/leds/calibrate", json={"survey": survey[:2]}, headers=keys.admin), 422)
