@@ -211,6 +211,21 @@ def bench_navigation(
     navigation.run(5 if smoke else routes, out)
 
 
+@bench_app.command("pd")
+def bench_pd(
+    smoke: Annotated[bool, typer.Option("--smoke", help="A tiny run (CI smoke test).")] = False,
+    snr_db: Annotated[list[float] | None, typer.Option("--snr-db", help="Electrical SNR per LED (repeatable).")] = None,
+    out: Annotated[Path, typer.Option(help="JSON output file.")] = Path("bench-results/pd.json"),
+) -> None:
+    """Photodiode: Paper C's 200-point experiment, immune vs lsq vs trilateration, with the CRLB."""
+    from app.bench import pd
+
+    config = pd.SMOKE if smoke else pd.PdBenchConfig()
+    if snr_db:
+        config = pd.PdBenchConfig(**{**config.__dict__, "snrs_db": tuple(snr_db)})
+    pd.run(config, out)
+
+
 def render_openapi(spec: dict[str, object]) -> str:
     return json.dumps(spec, indent=2, sort_keys=True, ensure_ascii=False) + "\n"
 
