@@ -111,7 +111,8 @@ def _summaries(points: list[dict[str, Any]]) -> dict[str, Any]:
         float(np.mean([p["lsq"]["error_m"] for p in both]) / np.mean([p["immune"]["error_m"] for p in both]))
         if both else None
     )  # fmt: skip
-    fixed = [p for p in points if p["lsq"]["error_m"] is not None]
+    # points where the bound is infinite (the Jacobian is singular where a point meets its twin) are left out
+    fixed = [p for p in points if p["lsq"]["error_m"] is not None and np.isfinite(p["crlb_m"])]
     overall["lsq_rms_over_crlb_rms"] = (
         float(np.sqrt(np.mean([p["lsq"]["error_m"] ** 2 for p in fixed])) / np.sqrt(np.mean([p["crlb_m"] ** 2 for p in fixed])))
         if fixed else None

@@ -31,15 +31,13 @@ from app.algorithms.camera.solve_joint import solve_camera_fix
 from app.errors import InvalidInput
 from app.persistence.models import Led, Venue
 from app.services.cameras import get_camera_profile
+from app.services.fix_uncertainty import uncertainty_from_covariance
 from app.services.frames import decode_frame
 from app.services.leds import get_led_map
 
 Decoder = Literal["robust", "fwr", "classic"]
 Solver = Literal["pose", "dual", "dual_legacy", "single"]
 CentreMethod = Literal["plain", "weighted"]
-
-#: χ²(2 dof) 95 % quantile: a 2-D Gaussian's 95 % circle radius is sqrt(5.991 λ_max) (conservative)
-CHI2_2DOF_95 = 5.991
 
 
 @dataclass(frozen=True)
@@ -414,13 +412,7 @@ def fix_from_estimate(
         x, y, z = (float(c) for c in estimate.position_world_m)
         position = {"x_m": x, "y_m": y, "z_m": z}
         if estimate.covariance_m2 is not None:
-            cov = np.asarray(estimate.covariance_m2, dtype=float)
-            horizontal_max = float(np.max(np.linalg.eigvalsh(cov[:2, :2])))
-            uncertainty = {
-                "covariance_m2": cov.tolist(),
-                # 95 % radius of the horizontal error ellipse's larger axis (χ²₂ quantile)
-                "accuracy_m": math.sqrt(max(horizontal_max, 0.0) * CHI2_2DOF_95),
-            }
+            uncertainty = uncertainty_from_covariance(estimate.covariance_m2)
     heading = None
     if estimate.success and estimate.heading_deg is not None:
         heading = geometry.wrap_deg(float(estimate.heading_deg))

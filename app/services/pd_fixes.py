@@ -28,6 +28,7 @@ from app.algorithms.photodiode.solve_lsq import solve_lsq
 from app.algorithms.photodiode.solve_trilateration import solve_trilateration
 from app.errors import InvalidInput, NotFound
 from app.persistence.models import Led, Venue
+from app.services.fix_uncertainty import uncertainty_from_covariance
 from app.services.leds import get_led_map
 from app.services.venues import IfMatch, claim_map_version
 
@@ -212,12 +213,7 @@ def fix_from_rss(
     if result.success and result.position_m is not None:
         x, y, z = (float(v) for v in result.position_m)
         position = {"x_m": x, "y_m": y, "z_m": z}
-        uncertainty = {}
-        if result.covariance_m2 is not None:
-            cov = np.asarray(result.covariance_m2, dtype=float)
-            uncertainty["covariance_m2"] = cov.tolist()
-            # 95 % radius of the larger horizontal axis (χ² with 2 dof: 5.991)
-            uncertainty["accuracy_m"] = math.sqrt(max(float(np.max(np.linalg.eigvalsh(cov[:2, :2]))), 0.0) * 5.991)
+        uncertainty = {} if result.covariance_m2 is None else uncertainty_from_covariance(result.covariance_m2)
         if sigmas is not None:
             bound = position_crlb(result.position_m, list(emitters), receiver, sigmas, known_height=known_height,
                                   R_world_device=R_world_device)  # fmt: skip

@@ -191,23 +191,8 @@ def _residuals(
     use_heading: bool,
     s: _Settings,
 ) -> np.ndarray:
-    centre_err, diam_err, _ = _led_terms(params, data, idx, camera)
-    parts = [centre_err.ravel() / s.pixel_sigma_px, diam_err / s.diameter_sigma_px]
-    if imu is not None:
-        # IMU gravity prior: (θ − θ_imu)/σ_tilt, (φ − φ_imu)/σ_tilt
-        parts.append(
-            np.array(
-                [
-                    _wrap_rad(params[4] - math.radians(imu.pitch_deg)),
-                    _wrap_rad(params[5] - math.radians(imu.roll_deg)),
-                ]
-            )
-            / s.tilt_sigma_rad
-        )
-        if use_heading and imu.heading_deg is not None:
-            # magnetic heading prior: (ψ − ψ_imu)/σ_heading
-            parts.append(np.array([_wrap_rad(params[3] - math.radians(imu.heading_deg))]) / s.heading_sigma_rad)
-    return np.concatenate(parts)
+    """Whitened residuals (M,): centre errors, diameter errors, IMU tilt (and heading) priors."""
+    return _residuals_batch(params[None, :], data, idx, camera, imu, use_heading, s)[0]
 
 
 def _R_world_cam_batch(params: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:
@@ -233,10 +218,10 @@ def _residuals_batch(
     use_heading: bool,
     s: _Settings,
 ) -> np.ndarray:
-    """:func:`_residuals` for a batch of parameter vectors (B, 6) → (B, M), in one vectorised pass.
+    """Whitened residuals for a batch of parameter vectors (B, 6) → (B, M), in one vectorised pass.
 
-    Same model term by term (pinhole centres through the linearised lens, disc diameters of
-    :func:`_disc_diameter_px`, IMU priors); it exists so the Jacobian costs one call, not six.
+    The model of :func:`_led_terms` (pinhole centres through the linearised lens, disc diameters as in
+    :func:`_disc_diameter_px`) plus the IMU priors; batched so the Jacobian costs one call, not six.
     """
     R = _R_world_cam_batch(params, camera)  # (B, 3, 3)
     # p_cam = R_world_camᵀ (P − t), per batch entry: (B, n, 3)

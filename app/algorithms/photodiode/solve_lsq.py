@@ -146,11 +146,44 @@ class _Problem:
         return self._eval(x)[1]
 
 
+def _solve_spd(h: FloatArray, rhs: FloatArray) -> FloatArray:
+    """Solve H δ = rhs for a small (k ≤ 3) symmetric positive-definite H by Cholesky in plain floats.
+
+    numpy.linalg.solve costs ~30 µs of call overhead on a 3×3 system; this costs a few µs. Raises
+    LinAlgError when H is not positive definite (the caller then raises λ).
+    """
+    k = h.shape[0]
+    if k > 3:
+        return np.linalg.solve(h, rhs)
+    a = h.tolist()
+    b = rhs.tolist()
+    # H = L Lᵀ
+    L = [[0.0] * k for _ in range(k)]
+    for i in range(k):
+        for j in range(i + 1):
+            acc = a[i][j] - sum(L[i][q] * L[j][q] for q in range(j))
+            if i == j:
+                if not acc > 0.0:
+                    raise np.linalg.LinAlgError("matrix not positive definite")
+                L[i][i] = math.sqrt(acc)
+            else:
+                L[i][j] = acc / L[j][j]
+    # L y = b, then Lᵀ δ = y
+    y = [0.0] * k
+    for i in range(k):
+        y[i] = (b[i] - sum(L[i][q] * y[q] for q in range(i))) / L[i][i]
+    x = [0.0] * k
+    for i in reversed(range(k)):
+        x[i] = (y[i] - sum(L[q][i] * x[q] for q in range(i + 1, k))) / L[i][i]
+    return np.array(x)
+
+
 def _lm(problem: _Problem, x0: FloatArray, lo: FloatArray, hi: FloatArray, params: LsqParams) -> _Fit:
     """Levenberg–Marquardt with box bounds (projection + active set; Marquardt's diagonal scaling).
 
     Step: (JᵀJ + λ diag(JᵀJ)) δ = −Jᵀr; accept if the cost drops (λ /= 3), else λ *= 4. Stops when the
-    (projected) step is below 1 nm, the relative cost change below 1e-12, or λ exceeds 1e8.
+    (projected) step is below 0.1 µm (10⁻⁴ of the best CRLB here), the relative cost change below 1e-10,
+    or λ exceeds 1e8.
     """
     x = np.clip(x0, lo, hi)
     r, jac = problem.evaluate(x)
@@ -170,16 +203,16 @@ def _lm(problem: _Problem, x0: FloatArray, lo: FloatArray, hi: FloatArray, param
                 hf = h[np.ix_(free, free)]
                 hf.flat[:: hf.shape[0] + 1] *= 1.0 + lam  # H + λ diag(H)
                 step = np.zeros_like(x)
-                step[free] = np.linalg.solve(hf, -g[free])
+                step[free] = _solve_spd(hf, -g[free])
             else:
                 h.flat[:: h.shape[0] + 1] *= 1.0 + lam  # H + λ diag(H)
-                step = np.linalg.solve(h, -g)
+                step = _solve_spd(h, -g)
         except np.linalg.LinAlgError:
             lam *= 4.0
             continue
         x_new = np.clip(x + step, lo, hi)
         moved = float(np.max(np.abs(x_new - x)))
-        if moved < 1e-9:  # converged (or pinned on a bound): the next step moves < 1 nm
+        if moved < 1e-7:  # converged (or pinned on a bound): the next step moves < 0.1 µm
             break
         r_new, jac_new = problem.evaluate(x_new)
         nfev += 1
@@ -189,7 +222,7 @@ def _lm(problem: _Problem, x0: FloatArray, lo: FloatArray, hi: FloatArray, param
             x, r, jac, cost = x_new, r_new, jac_new, cost_new
             njev += 1
             lam = max(lam / 3.0, 1e-12)
-            if rel < 1e-12:
+            if rel < 1e-10:
                 break
         else:
             lam *= 4.0
