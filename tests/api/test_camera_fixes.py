@@ -195,3 +195,18 @@ def test_bad_frames_and_params_are_clear_4xx(client: TestClient, keys: Keys, roo
     assert_problem(post_frame(client, keys, venue_id, png(image), ok, headers=keys.viewer), 403)
     no_frame = client.post(f"/v1/venues/{venue_id}/fixes/camera", data={"params": json.dumps(ok)}, headers=keys.device)
     assert_problem(no_frame, 422)
+
+
+def test_a_50_megapixel_phone_jpeg_passes(client: TestClient, keys: Keys, room: dict) -> None:
+    """A full-size phone photo (8660 × 5773 ≈ 50 MP, a few MB of JPEG) is accepted and processed."""
+    rng = np.random.default_rng(31)
+    width, height = 8660, 5773
+    photo = np.clip(rng.normal(40, 12, size=(height // 8, width // 8)), 0, 255).astype(np.uint8)
+    photo = cv2.resize(photo, (width, height), interpolation=cv2.INTER_LINEAR)  # textured ceiling, no LED
+    data = cv2.imencode(".jpg", photo, [cv2.IMWRITE_JPEG_QUALITY, 92])[1].tobytes()
+    assert len(data) > 1_000_000
+    inline = {"width_px": width, "height_px": height, "fx_px": 6000.0, "fy_px": 6000.0, "cx_px": width / 2,
+              "cy_px": height / 2, "row_time_us": 5.0, "exposure_us": 100.0}  # fmt: skip
+    response = post_frame(client, keys, room["venue"]["id"], data, {"camera": inline}, filename="IMG_0001.jpg")
+    assert response.status_code == 200, response.text
+    assert response.json()["position"] is None and response.json()["no_fix_reason"]

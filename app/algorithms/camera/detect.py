@@ -113,12 +113,18 @@ def _close_vertical(binary_u8: NDArray[np.uint8], gap_px: int) -> NDArray[np.uin
     return closed[gap_px:-gap_px]
 
 
+#: a lamp's lit stripes stand at least this far (grey levels) above the frame's median (the ceiling)
+MIN_CONTRAST_GREY = 40.0
+
+
 def _threshold(grey: NDArray[np.uint8], min_grey: float, threshold: float | None) -> float:
     if threshold is not None:
         return float(threshold)
     otsu, _ = cv2.threshold(grey, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-    # Otsu splits even a featureless noise frame; the floor keeps such a frame empty
-    return max(float(otsu), float(min_grey))
+    # Otsu splits even a featureless noise frame or a textured, evenly lit ceiling; the absolute floor
+    # and the contrast floor above the median background keep such a frame empty
+    background = float(np.median(grey[:: max(1, grey.shape[0] // 64), :: max(1, grey.shape[1] // 64)]))
+    return max(float(otsu), float(min_grey), background + MIN_CONTRAST_GREY)
 
 
 def detect_leds(
@@ -258,6 +264,8 @@ def _measure(
     if area <= 0 or raw_area / area < min_solidity:
         return None
     contour = hull
+    if len(contour) < 5:  # a hull of < 5 corners is no disc (and cv2.fitEllipse needs 5 points)
+        return None
     # perimeter of the contour with its pixel staircase smoothed away (a 1-px staircase would inflate
     # L by up to ~8 % on a digital circle and bias α low); epsilon 0.75 px keeps every real corner
     perimeter = float(cv2.arcLength(cv2.approxPolyDP(contour, 0.75, True), True))

@@ -130,3 +130,11 @@ def test_malformed_input_raises() -> None:
         detect_leds(np.zeros((10, 10, 4), np.uint8))
     with pytest.raises(ValueError, match="max_leds"):
         detect_leds(np.zeros((10, 10), np.uint8), max_leds=0)
+
+
+def test_textured_ceiling_without_lamps_gives_no_blob_and_no_error() -> None:
+    """Regression: small blobs whose convex hull has < 5 corners used to crash cv2.fitEllipse."""
+    rng = np.random.default_rng(31)
+    texture = np.clip(rng.normal(40, 12, size=(135, 240)), 0, 255).astype(np.uint8)
+    frame = cv2.resize(texture, (1920, 1080), interpolation=cv2.INTER_LINEAR)
+    assert detect_leds(frame) == []
