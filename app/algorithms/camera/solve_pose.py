@@ -226,12 +226,12 @@ def _residuals_batch(
     R = _R_world_cam_batch(params, camera)  # (B, 3, 3)
     # p_cam = R_world_camᵀ (P − t), per batch entry: (B, n, 3)
     diff = data.P_world_m[idx][None, :, :] - params[:, None, :3]
-    p_c = np.einsum("bnk,bkj->bnj", diff, R)
+    p_c = diff @ R
     z = np.maximum(p_c[:, :, 2], MIN_DEPTH_M)
     xn, yn = p_c[:, :, 0] / z, p_c[:, :, 1] / z
     J_pix = data.J_pix[idx]  # (n, 2, 2)
     dxy = np.stack([xn, yn], axis=2) - data.xy_norm[idx][None]
-    centre_err = np.einsum("nij,bnj->bni", J_pix, dxy)
+    centre_err = (J_pix[None] @ dxy[..., None])[..., 0]
     # disc diameters (see _disc_diameter_px), e = rows 0, 1 of R_world_cam
     half = 0.5 * data.D_m[idx][None, :] / z
     e00, e01, e02 = R[:, 0, 0][:, None], R[:, 0, 1][:, None], R[:, 0, 2][:, None]
@@ -241,7 +241,7 @@ def _residuals_batch(
     N[..., 0, 1] = half * (e10 - xn * e12)
     N[..., 1, 0] = half * (e01 - yn * e02)
     N[..., 1, 1] = half * (e11 - yn * e12)
-    A = np.einsum("nij,bnjk->bnik", J_pix, N)
+    A = J_pix[None] @ N
     a, b, c, d = A[..., 0, 0], A[..., 0, 1], A[..., 1, 0], A[..., 1, 1]
     det = np.abs(a * d - b * c)
     if data.diameter_model == "area_equivalent":
@@ -384,9 +384,10 @@ def _refine(params0, data, idx, camera, imu, use_heading, s):
         args=(data, idx, camera, imu, use_heading, s),
         method="lm",
         x_scale=np.array([0.1, 0.1, 0.1, 0.01, 0.01, 0.01]),
-        # stop once the χ² cost changes by < 1e-6 relative, or the step is < 1e-6 of the scaled
-        # parameters (≈ 0.1 µm, 0.01 µrad): far below the noise, and 2–3× fewer iterations
-        ftol=1e-6,
+        # stop once the χ² cost changes by < 1e-4 relative (Δχ² ≈ 1e-4 for χ² of a few: a position
+        # change orders of magnitude below the pixel noise), or the step is < 1e-6 of the scaled
+        # parameters (≈ 0.1 µm, 0.01 µrad)
+        ftol=1e-4,
         xtol=1e-6,
         max_nfev=400,
     )
