@@ -191,8 +191,28 @@ def _residuals(
     use_heading: bool,
     s: _Settings,
 ) -> np.ndarray:
-    """Whitened residuals (M,): centre errors, diameter errors, IMU tilt (and heading) priors."""
-    return _residuals_batch(params[None, :], data, idx, camera, imu, use_heading, s)[0]
+    """Whitened residuals (M,) at one parameter vector: centre and diameter errors, IMU priors.
+
+    The same model as :func:`_residuals_batch` (a test checks they agree), kept separate because the
+    solver evaluates single points most often and this unbatched form is ~2× cheaper per call.
+    """
+    centre_err, diam_err, _ = _led_terms(params, data, idx, camera)
+    parts = [centre_err.ravel() / s.pixel_sigma_px, diam_err / s.diameter_sigma_px]
+    if imu is not None:
+        # IMU gravity prior: (θ − θ_imu)/σ_tilt, (φ − φ_imu)/σ_tilt
+        parts.append(
+            np.array(
+                [
+                    _wrap_rad(params[4] - math.radians(imu.pitch_deg)),
+                    _wrap_rad(params[5] - math.radians(imu.roll_deg)),
+                ]
+            )
+            / s.tilt_sigma_rad
+        )
+        if use_heading and imu.heading_deg is not None:
+            # magnetic heading prior: (ψ − ψ_imu)/σ_heading
+            parts.append(np.array([_wrap_rad(params[3] - math.radians(imu.heading_deg))]) / s.heading_sigma_rad)
+    return np.concatenate(parts)
 
 
 def _R_world_cam_batch(params: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:

@@ -352,3 +352,31 @@ def test_solve_pose_inconsistent_pair_fails_instead_of_making_up_a_fix():
     assert [o.led_id for o in obs] == [4, 5]
     est = solve_pose([obs[0], misidentify(obs[1], 2)], CAMERA, noisy_imu(rng, *att))
     assert not est.success and "inconsistent" in est.reason
+
+
+def test_batched_residuals_match_the_single_point_model() -> None:
+    """The Jacobian uses a batched copy of the residual model; both must give the same numbers."""
+    import math
+
+    import app.algorithms.camera.solve_pose as sp
+    from app.algorithms.camera.intrinsics import CameraIntrinsics, ImuAttitude
+    from app.algorithms.camera.results import LedObservation
+
+    rng = np.random.default_rng(4242)
+    camera = CameraIntrinsics.from_pinhole(1000, 1010, 640, 480, width_px=1280, height_px=960,
+                                           distortion=[0.05, -0.02, 0.001, -0.001, 0.0])  # fmt: skip
+    observations = [
+        LedObservation(led_id=i, u_px=float(rng.uniform(100, 1100)), v_px=float(rng.uniform(100, 800)),
+                       diameter_px=float(rng.uniform(40, 120)), position_world_m=np.array([x, y, 2.65]), diameter_m=0.2)
+        for i, (x, y) in enumerate([(0.465, 0.578), (1.484, 0.578), (1.484, 1.578)])
+    ]  # fmt: skip
+    imu = ImuAttitude(heading_deg=30.0, pitch_deg=3.0, roll_deg=-2.0)
+    data = sp._prepare(observations, camera, "major_axis")
+    settings = sp._Settings(1.0, 1.0, math.radians(3.0), math.radians(0.5), 10.0)
+    idx = np.arange(3)
+    for _ in range(5):
+        params = np.array([*rng.uniform(0.5, 2.5, 2), rng.uniform(0.5, 1.5), *rng.uniform(-0.3, 0.3, 3)])
+        single = sp._residuals(params, data, idx, camera, imu, True, settings)
+        batch = sp._residuals_batch(params[None], data, idx, camera, imu, True, settings)[0]
+        # identical formulas in float64: agreement to 1e-9 of the whitened residual is round-off only
+        assert np.allclose(single, batch, atol=1e-9)
