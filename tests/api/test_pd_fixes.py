@@ -132,3 +132,11 @@ def test_calibration_recovers_gain_and_order_and_stores_them(client: TestClient,
     fix = _fix(client, keys, venue_id, {"measurements": _measure(room_c, (1.0, 2.0, 0.75), 3)}).json()
     assert np.linalg.norm(np.array([fix["position"][k] for k in ("x_m", "y_m", "z_m")]) - [1.0, 2.0, 0.75]) < 0.03
     assert_problem(client.post(f"/v1/venues/{venue_id}/leds/calibrate", json={"survey": survey[:2]}, headers=keys.admin), 422)
+
+
+def test_two_leds_and_a_known_height_are_enough(client: TestClient, keys: Keys, room_c: dict) -> None:
+    two = _measure(room_c, (1.0, 2.0, 0.75), 3)[:2]  # LEDs (0,0) and (3,0): the mirror lies outside the room
+    fix = _fix(client, keys, room_c["venue"]["id"], {"measurements": two, "known_height_m": 0.75}).json()
+    assert fix["position"] is not None, fix["no_fix_reason"]
+    # 40 dB: the (x, y) CRLB here is a few cm; 10 cm is a loose bound against a wrong (mirror) fix 4 m away
+    assert np.hypot(fix["position"]["x_m"] - 1.0, fix["position"]["y_m"] - 2.0) < 0.10

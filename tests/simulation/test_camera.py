@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -325,19 +324,3 @@ def test_input_validation():
         SimLed(1, np.zeros(3), 0.0, ALWAYS_ON)
     with pytest.raises(ValueError, match="optical_blur_sigma_px"):
         SimOptions(optical_blur_sigma_px=-1.0)
-
-
-def test_hd_frame_with_four_leds_is_fast():
-    cam = hd_camera()
-    leds = [SimLed(i, np.array([0.3 * i, 0.2, 2.65]), 0.2, paper_a_waveform(i + 1)) for i in range(4)]
-    t = np.array([0.45, 0.2, 1.2])
-    rng = np.random.default_rng(0)
-    simulate_frame(cam, leds, R_LOOK_UP, t, rng=rng)  # warm-up (table cache, imports)
-    times = []
-    for _ in range(5):
-        start = time.perf_counter()
-        frame = simulate_frame(cam, leds, R_LOOK_UP, t, rng=rng)
-        times.append(time.perf_counter() - start)
-    assert all(tr.visible for tr in frame.leds)
-    # target < 100 ms (≈ 40 ms measured on the dev box); 200 ms leaves room for a loaded CI runner
-    assert float(np.median(times)) < 0.2

@@ -63,7 +63,12 @@ from app.algorithms.photodiode.channel import (
 )
 from app.algorithms.photodiode.crlb import bound_from_fisher, fisher_information
 from app.algorithms.photodiode.results import RssSolverResult
-from app.algorithms.photodiode.solve_trilateration import height_candidates, height_profile, validate_powers
+from app.algorithms.photodiode.solve_trilateration import (
+    height_candidates,
+    height_profile,
+    lambertian_distance,
+    validate_powers,
+)
 
 FloatArray = NDArray[np.float64]
 METHOD = "lsq"
@@ -250,6 +255,30 @@ def _fit(problem: _Problem, x0: FloatArray, bounds: tuple[FloatArray, FloatArray
     return _Fit(res.x, cost, int(res.nfev), int(res.njev or 0), problem.jac(res.x), r, ok)
 
 
+def _circle_starts(arr: LedArrays, y: FloatArray, height_m: float) -> list[FloatArray]:
+    """Both intersections (x, y) of the horizontal range circles of the two strongest LEDs at a known height.
+
+    Range: the Lambertian distance d at the known height (solve_trilateration), ρ² = d² − h². With the
+    circles centred at s_a, s_b (distance D apart) the intersections lie at s_a + a·e ± q·e⊥ with
+    a = (ρ_a² − ρ_b² + D²)/(2D), q = √max(ρ_a² − a², 0) (tangent circles give one point twice).
+    """
+    order = np.argsort(-y)[:2]
+    s_xy = arr.positions_m[order, :2]
+    h = arr.positions_m[order, 2] - height_m
+    d = lambertian_distance(y[order], arr.gains_k[order], arr.orders_m[order], h)
+    rho2 = np.maximum(d**2 - h**2, 0.0)
+    delta = s_xy[1] - s_xy[0]
+    D = float(np.hypot(*delta))
+    if D < 1e-9:
+        return [s_xy[0].copy()]
+    e = delta / D
+    a = (rho2[0] - rho2[1] + D * D) / (2.0 * D)
+    q = math.sqrt(max(rho2[0] - a * a, 0.0))
+    base = s_xy[0] + a * e
+    perp = np.array([-e[1], e[0]])
+    return [base + q * perp, base - q * perp]
+
+
 def solve_lsq(
     powers: ArrayLike,
     leds: tuple[LedEmitter, ...] | list[LedEmitter],
@@ -320,10 +349,12 @@ def solve_lsq(
 
     set_aside = {int(i): "no signal (power ≤ 0)" for i in np.flatnonzero(y_all <= 0.0)}
     use = np.flatnonzero(y_all > 0.0)
-    if use.size < 3:
-        return RssSolverResult(False, METHOD, f"{use.size} LEDs with signal; need ≥ 3", set_aside=set_aside)
+    if use.size < k:
+        need = "3 (unknown height)" if k == 3 else "2 (known height)"
+        return RssSolverResult(False, METHOD, f"{use.size} LED(s) with signal; need ≥ {need}", set_aside=set_aside)
     xy1 = np.column_stack([arr_all.positions_m[use, :2], np.ones(use.size)])
-    if np.linalg.matrix_rank(xy1, tol=1e-6) < 3:
+    collinear = use.size < 3 or np.linalg.matrix_rank(xy1, tol=1e-6) < 3
+    if collinear and height_m is None:
         return RssSolverResult(
             False, METHOD, "LEDs with signal are collinear seen from above: the mirror image about their line "
             "fits equally well", set_aside=set_aside,
@@ -348,7 +379,13 @@ def solve_lsq(
         sub = arr_all.subset(idx)
         problem = _Problem(sub, y_all[idx], w_all[idx], receiver.cos_fov, normal, height_m)
         if height_m is not None:
-            starts = [height_profile(sub, y_all[idx], np.array([height_m]))[0][0][:2]]
+            if collinear:
+                # two unknowns but LEDs on one line (e.g. only two LEDs): the two intersections of the
+                # strongest LEDs' range circles, one per side of the line; bounds and the ambiguity test
+                # below decide between them
+                starts = _circle_starts(sub, y_all[idx], height_m)
+            else:
+                starts = [height_profile(sub, y_all[idx], np.array([height_m]))[0][0][:2]]
         else:
             starts = list(height_candidates(sub, y_all[idx], float(lo[2]), float(hi[2]),
                                             max_candidates=params.max_starts))
@@ -416,10 +453,14 @@ def solve_lsq(
         if delta_chi2 < params.ambiguity_delta_chi2:
             problem_all = _Problem(arr_all, y_all, w_all, receiver.cos_fov, normal, height_m)
             a_pos, b_pos = problem_all.position(fit.x), problem_all.position(fits[1].x)
+            remedy = (
+                "add an LED off the line through these LEDs (its mirror image fits equally well)"
+                if height_m is not None
+                else "give height_m or a narrower z_range_m, or use LEDs that are not the four corners of a rectangle"
+            )
             return failure(
                 f"ambiguous: {np.round(a_pos, 3).tolist()} and {np.round(b_pos, 3).tolist()} explain the powers "
-                f"equally well (Δχ² = {delta_chi2:.2g}); give height_m or a narrower z_range_m, or use LEDs "
-                "that are not the four corners of a rectangle"
+                f"equally well (Δχ² = {delta_chi2:.2g}); {remedy}"
             )
     # step 5b: degenerate geometry, inconsistent data
     jac = fit.jac

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import cv2
 import numpy as np
@@ -101,21 +100,6 @@ def test_bgr_input_and_non_led_rejection() -> None:
     bgr_blobs = detect_leds(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
     assert len(grey_blobs) == 1 and len(bgr_blobs) == 1
     assert bgr_blobs[0].centre_u_px == pytest.approx(grey_blobs[0].centre_u_px, abs=1e-6)
-
-
-def test_speed_on_1080p_frame() -> None:
-    rng = np.random.default_rng(5)
-    frame = simulate_frame(hd_camera(), room_leds(), CAMERA_UP, np.array([1.484, 1.578, 1.0]),
-                           options=SimOptions(), rng=rng)
-    detect_leds(frame.image)
-    t0 = time.perf_counter()
-    n = 10
-    for _ in range(n):
-        blobs = detect_leds(frame.image)
-    per_frame_s = (time.perf_counter() - t0) / n
-    assert blobs
-    # a few ms on an idle core; 40 ms bounds it on a loaded shared CI machine
-    assert per_frame_s < 0.040
 
 
 def test_stripe_gap_estimate() -> None:

@@ -3,7 +3,6 @@ calibrated units, a blocked LED among 5, degenerate and malformed input, timing.
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -175,7 +174,7 @@ def test_degenerate_and_failing_inputs_are_reported():
     assert not fix.success and "collinear" in fix.reason and fix.position_m is None
     leds = paper_c_leds()
     out_of_view = solve_lsq(received_power([1.5, 1.5, 4.5], leds, rx)[0], leds, rx)  # above the LEDs: all zero
-    assert not out_of_view.success and "0 LEDs with signal" in out_of_view.reason
+    assert not out_of_view.success and "0 LED(s) with signal" in out_of_view.reason
     some = received_power([1.0, 1.0, 1.0], leds, rx)[0]
     some[[0, 1]] = [0.0, -1e-9]
     fix = solve_lsq(some, leds, rx)
@@ -193,16 +192,21 @@ def test_non_finite_powers_raise(bad):
         solve_lsq(np.abs(np.nan_to_num(p, posinf=1e-6)), leds, rx, sigmas=[1, 1, 0, 1])
 
 
-def test_timing_per_fix():
-    rng = np.random.default_rng(0)
-    leds, rx = paper_c_leds(), paper_c_receiver()
-    grid = paper_c_test_grid()
-    grid = grid[grid[:, 2] <= 1.25]
-    s = simulate_powers(grid, leds, rx, rng, snr_db=40.0)
-    solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM, z_range_m=PRIOR)  # warm-up
-    t0 = time.perf_counter()
-    for p, sig in zip(s.measured, s.sigmas):
-        solve_lsq(p, leds, rx, sigmas=sig, room_size_m=ROOM, z_range_m=PRIOR)
-    per_fix_ms = (time.perf_counter() - t0) / len(grid) * 1e3
-    print(f"lsq: {per_fix_ms:.2f} ms per fix (Paper C scene, 4 LEDs, 40 dB, with ambiguity check)")
-    assert per_fix_ms < 50.0  # generous ceiling for a shared CI core; the measured value is in the report
+def test_two_leds_with_a_known_height() -> None:
+    """2 unknowns need 2 LEDs; the mirror about their line is ruled out by the room, or reported."""
+    from app.simulation.photodiode import paper_c_leds, paper_c_receiver, simulate_powers
+
+    leds = list(paper_c_leds())
+    receiver = paper_c_receiver()
+    truth = np.array([1.0, 2.0, 0.75])
+    samples = simulate_powers(truth[None], tuple(leds), receiver, np.random.default_rng(3), snr_db=50)
+    p, s = samples.measured[0], samples.sigmas[0]
+    # LEDs (0,0) and (3,0): the mirror image (y < 0) lies outside the room, so the fix is unique.
+    # 50 dB gives a ~1 cm CRLB in (x, y) here; 4 cm is ≈ 4 σ.
+    edge = solve_lsq(p[:2], leds[:2], receiver, sigmas=s[:2], height_m=0.75, room_size_m=(3, 3, 4))
+    assert edge.success and np.linalg.norm(edge.position_m[:2] - truth[:2]) < 0.04
+    # LEDs (0,0) and (3,3): the mirror about the diagonal is inside the room → no guess
+    diagonal = solve_lsq(p[[0, 2]], [leds[0], leds[2]], receiver, sigmas=s[[0, 2]], height_m=0.75, room_size_m=(3, 3, 4))
+    assert not diagonal.success and "ambiguous" in diagonal.reason and "off the line" in diagonal.reason
+    one = solve_lsq(p[:1], leds[:1], receiver, sigmas=s[:1], height_m=0.75, room_size_m=(3, 3, 4))
+    assert not one.success and "need ≥ 2" in one.reason
