@@ -349,6 +349,55 @@ def received_power_and_jacobian(
     return power, power[:, :, None] * grad_ln
 
 
+def led_rows(leds: LedArrays) -> list[tuple[float, ...]]:
+    """The stacked LEDs as plain-float rows (sx, sy, sz, nx, ny, nz, K, m) for :func:`power_and_gradient_at`."""
+    return [
+        (*map(float, p), *map(float, n), float(k), float(m))
+        for p, n, k, m in zip(leds.positions_m, leds.normals, leds.gains_k, leds.orders_m, strict=True)
+    ]
+
+
+def power_and_gradient_at(
+    position_m: tuple[float, float, float],
+    rows: list[tuple[float, ...]],
+    cos_fov: float,
+    normal_r: tuple[float, float, float],
+) -> tuple[list[float], list[tuple[float, float, float]]]:
+    """:func:`received_power_and_jacobian` at ONE receiver position, in plain floats.
+
+    The same model term by term (a test checks they agree); solvers call it in their inner loop, where
+    numpy's per-call overhead on (1, L, 3) arrays costs more than the arithmetic.
+
+    Returns per LED the power P and its gradient ∂P/∂r (three floats), zero outside the FOV / behind the LED.
+    """
+    px, py, pz = position_m
+    nrx, nry, nrz = normal_r
+    powers: list[float] = []
+    grads: list[tuple[float, float, float]] = []
+    for sx, sy, sz, nx, ny, nz, k, m in rows:
+        vx, vy, vz = px - sx, py - sy, pz - sz  # v = r − s
+        d2 = max(vx * vx + vy * vy + vz * vz, 1e-18)
+        d = math.sqrt(d2)
+        a = vx * nx + vy * ny + vz * nz  # n_L·v = d cos φ
+        b = -(vx * nrx + vy * nry + vz * nrz)  # −n_R·v = d cos ψ
+        if not (a > 0.0 and b > 0.0 and b >= cos_fov * d - 1e-15):
+            powers.append(0.0)
+            grads.append((0.0, 0.0, 0.0))
+            continue
+        # §2.1: P = K a^m b / d^(m+3); ∇ ln P = m n_L/a − n_R/b − (m+3) v/d²
+        power = k * a**m * b / d ** (m + 3.0)
+        ca, cb, cd = m / a, 1.0 / b, (m + 3.0) / d2
+        powers.append(power)
+        grads.append(
+            (
+                power * (ca * nx - cb * nrx - cd * vx),
+                power * (ca * ny - cb * nry - cd * vy),
+                power * (ca * nz - cb * nrz - cd * vz),
+            )
+        )
+    return powers, grads
+
+
 def received_power(
     positions_m: ArrayLike,
     leds: tuple[LedEmitter, ...] | list[LedEmitter] | LedArrays,

@@ -58,6 +58,8 @@ from app.algorithms.photodiode.channel import (
     LedEmitter,
     Receiver,
     led_arrays,
+    led_rows,
+    power_and_gradient_at,
     received_power_and_jacobian,
     receiver_normals,
 )
@@ -124,6 +126,11 @@ class _Problem:
         self.arr, self.y, self.w, self.cos_fov = arr, y, w, cos_fov
         self.normal = normal.reshape(1, 3)
         self.height_m = height_m
+        # plain-float copies for the inner loop (channel.power_and_gradient_at)
+        self._rows = led_rows(arr)
+        self._normal_t = tuple(float(v) for v in normal.reshape(3))
+        self._y_list = [float(v) for v in y]
+        self._w_list = [float(v) for v in w]
         self._cache_x: FloatArray | None = None
         self._cache: tuple[FloatArray, FloatArray] | None = None
 
@@ -132,10 +139,25 @@ class _Problem:
 
     def evaluate(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Weighted residuals r_i = (P_i − y_i)/σ_i (L,) and Jacobian (L, k) at x."""
-        power, jac = received_power_and_jacobian(self.position(x).reshape(1, 3), self.arr, self.cos_fov, self.normal)
-        assert jac is not None
+        if self.height_m is not None:
+            position = (float(x[0]), float(x[1]), float(self.height_m))
+        else:
+            position = (float(x[0]), float(x[1]), float(x[2]))
+        powers, grads = power_and_gradient_at(position, self._rows, self.cos_fov, self._normal_t)
         k = 2 if self.height_m is not None else 3
-        return (power[0] - self.y) * self.w, jac[0][:, :k] * self.w[:, None]
+        r = [(p - yi) * wi for p, yi, wi in zip(powers, self._y_list, self._w_list)]
+        jac = [g[:k] for g in grads]
+        w = self._w_list
+        return np.array(r), np.array(jac).reshape(len(r), k) * np.array(w)[:, None]
+
+    def evaluate_lists(self, x: list[float]) -> tuple[list[float], list[tuple[float, ...]]]:
+        """:meth:`evaluate` in plain floats: residuals (L,) and Jacobian rows (L × k) — for :func:`_lm`."""
+        k = len(x)
+        position = (x[0], x[1], float(self.height_m)) if self.height_m is not None else (x[0], x[1], x[2])
+        powers, grads = power_and_gradient_at(position, self._rows, self.cos_fov, self._normal_t)
+        r = [(p - yi) * wi for p, yi, wi in zip(powers, self._y_list, self._w_list)]
+        rows = [tuple(g[j] * wi for j in range(k)) for g, wi in zip(grads, self._w_list)]
+        return r, rows
 
     def _eval(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
         if self._cache_x is None or not np.array_equal(x, self._cache_x):
@@ -190,41 +212,42 @@ def _lm(problem: _Problem, x0: FloatArray, lo: FloatArray, hi: FloatArray, param
     (projected) step is below 0.1 µm (10⁻⁴ of the best CRLB here), the relative cost change below 1e-10,
     or λ exceeds 1e8.
     """
-    x = np.clip(x0, lo, hi)
-    r, jac = problem.evaluate(x)
-    cost = 0.5 * float(r @ r)
+    k = int(np.asarray(x0).size)
+    lo_l, hi_l = [float(v) for v in lo], [float(v) for v in hi]
+    x = [min(max(float(v), a), b) for v, a, b in zip(np.asarray(x0, dtype=float), lo_l, hi_l)]
+    r, rows = problem.evaluate_lists(x)
+    cost = 0.5 * sum(v * v for v in r)
     lam = 1e-3
     nfev, njev = 1, 1
     for _ in range(params.max_nfev):
-        g = jac.T @ r
-        h = jac.T @ jac
+        # g = Jᵀ r, H = Jᵀ J (k ≤ 3: plain floats; numpy's call overhead would dominate)
+        g = [sum(row[a] * rv for row, rv in zip(rows, r)) for a in range(k)]
+        h = [[sum(row[a] * row[b] for row in rows) for b in range(k)] for a in range(k)]
         # active set: a variable on a bound whose descent direction −g points outwards stays fixed
-        pinned = ((x <= lo) & (g > 0.0)) | ((x >= hi) & (g < 0.0))
+        free = [not ((x[a] <= lo_l[a] and g[a] > 0.0) or (x[a] >= hi_l[a] and g[a] < 0.0)) for a in range(k)]
+        idx = [a for a in range(k) if free[a]]
+        if not idx:
+            break
+        hf = np.array([[h[a][b] for b in idx] for a in idx])
+        hf.flat[:: len(idx) + 1] *= 1.0 + lam  # H + λ diag(H)
         try:
-            if pinned.any():
-                free = ~pinned
-                if not free.any():
-                    break
-                hf = h[np.ix_(free, free)]
-                hf.flat[:: hf.shape[0] + 1] *= 1.0 + lam  # H + λ diag(H)
-                step = np.zeros_like(x)
-                step[free] = _solve_spd(hf, -g[free])
-            else:
-                h.flat[:: h.shape[0] + 1] *= 1.0 + lam  # H + λ diag(H)
-                step = _solve_spd(h, -g)
+            sub = _solve_spd(hf, -np.array([g[a] for a in idx]))
         except np.linalg.LinAlgError:
             lam *= 4.0
             continue
-        x_new = np.clip(x + step, lo, hi)
-        moved = float(np.max(np.abs(x_new - x)))
+        step = [0.0] * k
+        for a, value in zip(idx, sub.tolist()):
+            step[a] = value
+        x_new = [min(max(x[a] + step[a], lo_l[a]), hi_l[a]) for a in range(k)]
+        moved = max(abs(x_new[a] - x[a]) for a in range(k))
         if moved < 1e-7:  # converged (or pinned on a bound): the next step moves < 0.1 µm
             break
-        r_new, jac_new = problem.evaluate(x_new)
+        r_new, rows_new = problem.evaluate_lists(x_new)
         nfev += 1
-        cost_new = 0.5 * float(r_new @ r_new)
+        cost_new = 0.5 * sum(v * v for v in r_new)
         if cost_new <= cost:
             rel = (cost - cost_new) / max(cost, 1e-300)
-            x, r, jac, cost = x_new, r_new, jac_new, cost_new
+            x, r, rows, cost = x_new, r_new, rows_new, cost_new
             njev += 1
             lam = max(lam / 3.0, 1e-12)
             if rel < 1e-10:
@@ -233,7 +256,9 @@ def _lm(problem: _Problem, x0: FloatArray, lo: FloatArray, hi: FloatArray, param
             lam *= 4.0
             if lam > 1e8:
                 break
-    return _Fit(x, cost, nfev, njev, jac, r, bool(np.all(np.isfinite(x)) and math.isfinite(cost)))
+    x_arr = np.array(x)
+    jac = np.array(rows).reshape(len(r), k)
+    return _Fit(x_arr, cost, nfev, njev, jac, np.array(r), bool(np.all(np.isfinite(x_arr)) and math.isfinite(cost)))
 
 
 def _fit(problem: _Problem, x0: FloatArray, bounds: tuple[FloatArray, FloatArray], params: LsqParams) -> _Fit:

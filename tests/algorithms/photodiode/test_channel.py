@@ -122,3 +122,28 @@ def test_received_power_rejects_malformed_positions():
         received_power([[0.0, np.nan, 1.0]], paper_c_leds(), paper_c_receiver())
     with pytest.raises(ValueError, match="positions_m"):
         received_power([[0.0, 1.0]], paper_c_leds(), paper_c_receiver())
+
+
+def test_scalar_power_and_gradient_match_the_vectorised_model() -> None:
+    """The solvers' inner-loop scalar copy of the channel model must equal the vectorised one."""
+    from app.algorithms.photodiode.channel import (
+        led_arrays,
+        led_rows,
+        power_and_gradient_at,
+        received_power_and_jacobian,
+    )
+    from app.simulation.photodiode import paper_c_leds, paper_c_receiver
+
+    rng = np.random.default_rng(99)
+    receiver = paper_c_receiver()
+    arr = led_arrays(paper_c_leds(), receiver)
+    rows = led_rows(arr)
+    for _ in range(50):
+        position = rng.uniform([0, 0, 0], [3, 3, 3.9])
+        normal = rng.normal(size=3) * 0.2 + [0, 0, 1]
+        normal /= np.linalg.norm(normal)
+        power, jac = received_power_and_jacobian(position[None], arr, receiver.cos_fov, normal[None])
+        p_list, g_list = power_and_gradient_at(tuple(position), rows, receiver.cos_fov, tuple(normal))
+        # same float64 formulas, different operation order: agreement to 1e-12 relative is round-off
+        np.testing.assert_allclose(p_list, power[0], rtol=1e-12, atol=0)
+        np.testing.assert_allclose(np.array(g_list), jac[0], rtol=1e-10, atol=1e-300)
