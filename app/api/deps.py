@@ -6,7 +6,7 @@ import re
 from collections.abc import Callable, Iterator
 from typing import Annotated
 
-from fastapi import Depends, Header, Request
+from fastapi import Depends, Header, Path, Request
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
@@ -31,6 +31,10 @@ def get_session(request: Request) -> Iterator[Session]:
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings_dep)]
+
+#: ids are 64-bit database integers; larger numbers are refused (422) instead of overflowing the driver
+MAX_DB_ID = 2**63 - 1
+DbId = Annotated[int, Path(ge=1, le=MAX_DB_ID, description="Resource id.")]
 SessionDep = Annotated[Session, Depends(get_session)]
 
 _api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, description="API key (admin, device or viewer).")
@@ -83,6 +87,8 @@ def parse_if_match(if_match: Annotated[str | None, Header(description='ETag of t
         match = _ETAG_PATTERN.match(part.strip())
         if not match:
             raise InvalidInput(f'If-Match must be "*" or quoted ETags such as "7", not {if_match!r}')
+        if match.group(1):  # RFC 9110 §13.1.1: If-Match uses the strong comparison; a weak tag never matches
+            continue
         versions.add(int(match.group(2)))
     return frozenset(versions)
 

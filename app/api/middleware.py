@@ -43,6 +43,19 @@ class RequestContextMiddleware:
 
         try:
             await self.app(scope, receive, send_with_id)
+        except Exception:
+            # a bug: log it with the request id, answer a 500 problem that carries the id too
+            access_logger.getChild("error").error(
+                "unhandled error on %s %s", scope.get("method"), scope.get("path"), exc_info=True
+            )
+            if scope["type"] != "http" or status_holder["status"]:
+                raise  # the response already started: nothing sane to send
+            status_holder["status"] = 500
+            await _send_problem(
+                send_with_id, 500, "internal-error", "Internal server error",
+                "the server failed to handle this request; the error was logged with the request id",
+                instance=scope.get("path"),
+            )  # fmt: skip
         finally:
             if scope["type"] == "http":
                 access_logger.info(
@@ -58,6 +71,10 @@ class RequestContextMiddleware:
                     },
                 )
             request_id_var.reset(token)
+
+
+#: endpoints that take image uploads (multipart) and so get ``max_upload_bytes`` instead of ``max_body_bytes``
+UPLOAD_PATH_SUFFIXES = ("/fixes/camera",)
 
 
 class BodySizeLimitMiddleware:
@@ -76,7 +93,8 @@ class BodySizeLimitMiddleware:
             await self.app(scope, receive, send)
             return
         content_type = (_header(scope, b"content-type") or "").lower()
-        limit = self.max_upload_bytes if content_type.startswith("multipart/") else self.max_body_bytes
+        uploads_frames = str(scope.get("path", "")).endswith(UPLOAD_PATH_SUFFIXES)
+        limit = self.max_upload_bytes if uploads_frames and content_type.startswith("multipart/") else self.max_body_bytes
         declared = _header(scope, b"content-length")
         if declared is not None:
             try:
@@ -85,7 +103,7 @@ class BodySizeLimitMiddleware:
                 await _send_problem(send, 400, "bad-request", "Bad Request", "Content-Length is not a number")
                 return
             if declared_bytes > limit:
-                await _refuse_too_large(send, declared_bytes, limit)
+                await _refuse_too_large(send, declared_bytes, limit, scope.get("path"))
                 return
 
         received = 0
@@ -102,18 +120,23 @@ class BodySizeLimitMiddleware:
         await self.app(scope, limited_receive, send)
 
 
-async def _refuse_too_large(send: Send, declared: int, limit: int) -> None:
+async def _refuse_too_large(send: Send, declared: int, limit: int, path: str | None) -> None:
     await _send_problem(
         send,
         413,
         "payload-too-large",
         "Payload too large",
         f"request body of {declared} bytes is larger than the limit of {limit} bytes",
+        instance=path,
     )
 
 
-async def _send_problem(send: Send, status: int, code: str, title: str, detail: str) -> None:
+async def _send_problem(
+    send: Send, status: int, code: str, title: str, detail: str, *, instance: str | None = None
+) -> None:
     body = {"type": PROBLEM_TYPE_BASE + code, "title": title, "status": status, "detail": detail}
+    if instance:
+        body["instance"] = instance
     request_id = request_id_var.get()
     if request_id:
         body["request_id"] = request_id

@@ -108,6 +108,8 @@ async def _http_error(request: Request, error: Exception) -> JSONResponse:
     phrase = HTTPStatus(error.status_code).phrase
     detail = error.detail if isinstance(error.detail, str) else phrase
     code = phrase.lower().replace(" ", "-")
+    if error.status_code == 413:  # the same problem type as the middleware's Content-Length check
+        code, phrase = errors.PayloadTooLarge.code, errors.PayloadTooLarge.title
     return problem_response(
         error.status_code,
         code=code,

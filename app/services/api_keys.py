@@ -65,7 +65,7 @@ def list_keys(session: Session) -> list[ApiKey]:
 
 
 def revoke_key(session: Session, key_id_or_prefix: str) -> ApiKey:
-    if key_id_or_prefix.isdigit():
+    if key_id_or_prefix.isdigit() and len(key_id_or_prefix) <= 18:  # ids are 64-bit integers
         row = session.get(ApiKey, int(key_id_or_prefix))
     else:
         matches = list(session.scalars(select(ApiKey).where(ApiKey.prefix == key_id_or_prefix[:SHOWN_PREFIX_LENGTH])))

@@ -54,6 +54,10 @@ def parse_led_csv(text: str, *, default_scheme: str) -> list[tuple[int, dict[str
     delimiter = max(",;\t", key=header_line.count)
     reader = csv.DictReader(io.StringIO(text), dialect=csv.excel, delimiter=delimiter)
     header = [h.strip() for h in (reader.fieldnames or [])]
+    repeated = sorted({h for h in header if header.count(h) > 1})
+    if repeated:
+        raise InvalidInput(f"bad CSV header: column(s) {', '.join(repeated)} appear more than once",
+                           errors=[{"line": 1, "message": f"repeated column {h}"} for h in repeated])  # fmt: skip
     unknown = [h for h in header if h not in COLUMNS]
     missing = [c for c in REQUIRED if c not in header]
     if unknown or missing:
@@ -101,6 +105,8 @@ def _parse_record(record: dict[str, str | None], line: int, default_scheme: str)
                 errors.append({"line": line, "column": column, "message": "required, but empty"})
             continue
         try:
+            if "_" in cell and column not in TEXT_COLUMNS:  # Python accepts 1_000; a CSV reader should not
+                raise ValueError
             if column in FLOAT_COLUMNS:
                 number = float(cell)
                 if not math.isfinite(number):

@@ -60,6 +60,10 @@ def update_led(
             merged["half_power_angle_deg"] = None
         else:
             merged["lambertian_order"] = None
+    if merged["channel"] is not None and merged["controller_id"] is None:
+        raise InvalidInput("channel needs a controller_id (set both, or clear the channel too)")
+    if all(getattr(led, column) == value for column, value in merged.items()):
+        return led  # nothing changes: keep the map version (and everyone's ETag)
     others = list(session.scalars(select(Led).where(Led.venue_id == venue_id, Led.id != led_id)))
     _check_map(session, venue, [merged], existing=others)
     claim_map_version(session, venue, if_match, required=False)

@@ -37,6 +37,8 @@ class StoredGraph:
     graph: PathGraph
     warnings: list[str]
     components: list[list[str]]
+    #: identity of the stored row (id + creation time): ids can be reused after a delete, this pair is not
+    revision: tuple[int, str] = (0, "")
 
 
 def _graph_from_row(row: models.PathGraph) -> PathGraph:
@@ -55,7 +57,8 @@ def get_path_graph(session: Session, venue_id: int) -> StoredGraph:
         )
     graph = _graph_from_row(row)
     report = validate_graph(graph, size_x_m=venue.size_x_m, size_y_m=venue.size_y_m)
-    return StoredGraph(venue_id, venue.map_version, row.source, graph, report.warnings, report.components)
+    return StoredGraph(venue_id, venue.map_version, row.source, graph, report.warnings, report.components,
+                       (row.id, row.created_at.isoformat()))  # fmt: skip
 
 
 def put_path_graph(
@@ -96,7 +99,8 @@ def put_path_graph(
     row.edges = [models.PathEdge(from_key=e.from_key, to_key=e.to_key, one_way=e.one_way) for e in graph.edges]
     session.add(row)
     session.commit()
-    return StoredGraph(venue_id, venue.map_version, source, graph, report.warnings, report.components)
+    return StoredGraph(venue_id, venue.map_version, source, graph, report.warnings, report.components,
+                       (row.id, row.created_at.isoformat()))  # fmt: skip
 
 
 def generate_from_led_grid(session: Session, venue_id: int, if_match: IfMatch = None) -> StoredGraph:
@@ -121,20 +125,23 @@ def _led_grid_lines(venue: models.Venue) -> tuple[list[float], list[float]]:
 
 # --- routes ----------------------------------------------------------------------------------------
 
-_INDEX_CACHE: OrderedDict[tuple[int, int], GraphIndex] = OrderedDict()
+_INDEX_CACHE: OrderedDict[tuple[Any, ...], GraphIndex] = OrderedDict()
 _INDEX_CACHE_SIZE = 64
 _INDEX_LOCK = Lock()
 
 
 def _graph_index(stored: StoredGraph, venue: models.Venue) -> GraphIndex:
-    """GraphIndex per (venue, map version): built once, reused until the map changes."""
-    key = (stored.venue_id, stored.map_version)
+    """GraphIndex per stored graph (venue, map version, row identity): built once, reused until it changes."""
+    key = (stored.venue_id, stored.map_version, stored.revision)
     with _INDEX_LOCK:
         index = _INDEX_CACHE.get(key)
         if index is not None:
             _INDEX_CACHE.move_to_end(key)
             return index
-    index = GraphIndex(stored.graph, size_x_m=venue.size_x_m, size_y_m=venue.size_y_m)
+    try:
+        index = GraphIndex(stored.graph, size_x_m=venue.size_x_m, size_y_m=venue.size_y_m)
+    except ValueError as error:  # e.g. a graph stored before the venue changed
+        raise InvalidInput(f"the stored path graph of venue {venue.id} is not usable: {error}; PUT a new one") from error
     with _INDEX_LOCK:
         _INDEX_CACHE[key] = index
         while len(_INDEX_CACHE) > _INDEX_CACHE_SIZE:

@@ -36,6 +36,8 @@ PdSolver = Literal["lsq", "immune", "trilateration"]
 #: a receiver whose height nobody states is taken to be carried at most this high (m): the height prior
 #: that resolves the mirror ("twin") solution of LEDs at the corners of a rectangle; see solve_lsq
 DEFAULT_MAX_RECEIVER_HEIGHT_M = 2.5
+#: the LED schema's limit on a Lambertian order: a calibrated order must fit in the map it is stored in
+MAX_CALIBRATED_ORDER = 200.0
 
 
 @dataclass(frozen=True)
@@ -184,12 +186,20 @@ def _despread(leds: Sequence[Led], stream: SampleStream) -> tuple[list[Led], np.
         codes = spreading_codes(stream.code_scheme, stream.code_length, [led.cdma_code_index for led in coded])
     except ValueError as error:
         raise InvalidInput(f"stream codes: {error}") from error
-    result = despread(
-        np.asarray(stream.values, dtype=float), sample_rate_hz=stream.sample_rate_hz,
-        chip_rate_hz=stream.chip_rate_hz, codes=codes, search_phase=stream.asynchronous,
-    )  # fmt: skip
+    try:
+        result = despread(
+            np.asarray(stream.values, dtype=float), sample_rate_hz=stream.sample_rate_hz,
+            chip_rate_hz=stream.chip_rate_hz, codes=codes, search_phase=stream.asynchronous,
+        )  # fmt: skip
+    except (ValueError, OverflowError) as error:
+        raise InvalidInput(f"the sample stream could not be despread: {error}") from error
     if not result.success or result.powers is None or result.sigmas is None:
         raise InvalidInput(f"the sample stream could not be despread: {result.reason}")
+    if not (np.all(np.isfinite(result.powers)) and np.all(np.isfinite(result.sigmas)) and np.all(result.sigmas > 0)):
+        raise InvalidInput(
+            "the sample stream carries no usable LED signal (constant, dark or saturated samples): "
+            "its despread powers have no finite, positive noise estimate"
+        )
     return coded, result.powers, result.sigmas
 
 
@@ -280,21 +290,30 @@ def calibrate_venue(
     emitters = [LedEmitter(position_m=np.array([l.x_m, l.y_m, l.z_m]), normal=np.array(l.facing), gain_k=1.0) for l in leds]
     result = calibrate_leds(positions, powers, emitters, fov_deg=fov_deg)
     per_led = []
+    led_reasons = {i: reason for i, reason in result.led_reasons.items()}
+    for i in range(len(leds)):
+        order = float(result.order_m[i])
+        if i not in led_reasons and math.isfinite(order) and not 0.0 < order <= MAX_CALIBRATED_ORDER:
+            led_reasons[i] = f"fitted Lambertian order {order:.3g} is outside (0, {MAX_CALIBRATED_ORDER:g}]"
+    all_ok = result.success and not led_reasons
     for i, led in enumerate(leds):
-        ok = i not in result.led_reasons and math.isfinite(result.gain_k[i])
+        ok = i not in led_reasons and math.isfinite(result.gain_k[i])
         per_led.append({
-            "led_id": led.id, "calibrated": ok, "reason": result.led_reasons.get(i),
+            "led_id": led.id, "calibrated": ok, "reason": led_reasons.get(i),
             "gain_k": float(result.gain_k[i]) if ok else None, "order_m": float(result.order_m[i]) if ok else None,
             "rms_residual": float(result.rms_residual[i]) if ok else None,
             "relative_rms": float(result.relative_rms[i]) if ok else None, "points_used": int(result.points_used[i]),
         })  # fmt: skip
     stored = False
-    if apply and result.success:
+    if apply and all_ok:
         claim_map_version(session, venue, if_match, required=False)
         for i, led in enumerate(leds):
             led.calibrated_gain = float(result.gain_k[i])
             led.calibrated_order = float(result.order_m[i])
         session.commit()
         stored = True
-    return {"venue_id": venue_id, "map_version": venue.map_version, "success": result.success,
-            "reason": result.reason, "stored": stored, "leds": per_led}  # fmt: skip
+    reason = None
+    if not all_ok:
+        reason = "; ".join(f"LED {leds[i].id}: {why}" for i, why in sorted(led_reasons.items())) or result.reason
+    return {"venue_id": venue_id, "map_version": venue.map_version, "success": all_ok,
+            "reason": reason, "stored": stored, "leds": per_led}  # fmt: skip

@@ -48,6 +48,14 @@ def update_venue(session: Session, venue_id: int, changes: Mapping[str, Any]) ->
     for key, value in changes.items():
         setattr(venue, key, value)
     outside = [led for led in venue.leds if not led_inside_venue(venue, led.x_m, led.y_m, led.z_m)]
+    if venue.path_graph is not None:
+        nodes_out = [n.key for n in venue.path_graph.nodes if not led_inside_venue(venue, n.x_m, n.y_m, 0.0)]
+        if nodes_out:
+            session.rollback()
+            raise InvalidInput(
+                f"the new size would leave {len(nodes_out)} path node(s) outside the venue "
+                f"({', '.join(nodes_out[:10])}); PUT a path graph that fits first"
+            )
     if outside:
         session.rollback()
         labels = ", ".join(f"LED {led.id}" for led in outside[:10])

@@ -51,6 +51,7 @@ def test_unexpected_errors_are_logged_500_problems(settings: Settings, caplog: p
         response = client.get("/v1/venues", headers={"X-Request-ID": "req-500"})
     problem = assert_problem(response, 500)
     assert "boom" not in problem["detail"]  # internals are not leaked
+    assert problem["request_id"] == "req-500" and response.headers["x-request-id"] == "req-500"
     assert any("unhandled error" in r.getMessage() and r.exc_info for r in caplog.records)
 
 

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Response, status
 
-from app.api.deps import AdminKey, SessionDep, ViewerKey
+from app.api.deps import DbId, AdminKey, SessionDep, ViewerKey
 from app.api.schemas.cameras import (
     CameraProfileCreate,
     CameraProfileRead,
@@ -22,7 +22,7 @@ profiles = APIRouter(prefix="/camera-profiles", tags=["camera profiles"])
 rigs = APIRouter(prefix="/stereo-rigs", tags=["stereo rigs"])
 
 Limit = Annotated[int, Query(ge=1, le=500)]
-Offset = Annotated[int, Query(ge=0)]
+Offset = Annotated[int, Query(ge=0, le=2**62)]
 
 
 @profiles.get("", response_model=Page[CameraProfileRead], summary="List camera profiles")
@@ -39,20 +39,20 @@ def create_profile(body: CameraProfileCreate, session: SessionDep, _key: AdminKe
 
 
 @profiles.get("/{profile_id}", response_model=CameraProfileRead, summary="Read a camera profile")
-def get_profile(profile_id: int, session: SessionDep, _key: ViewerKey) -> CameraProfileRead:
+def get_profile(profile_id: DbId, session: SessionDep, _key: ViewerKey) -> CameraProfileRead:
     return CameraProfileRead.model_validate(camera_service.get_camera_profile(session, profile_id))
 
 
 @profiles.patch("/{profile_id}", response_model=CameraProfileRead, summary="Change a camera profile")
 def update_profile(
-    profile_id: int, body: CameraProfileUpdate, session: SessionDep, _key: AdminKey
+    profile_id: DbId, body: CameraProfileUpdate, session: SessionDep, _key: AdminKey
 ) -> CameraProfileRead:
     changed = camera_service.update_camera_profile(session, profile_id, body.model_dump(exclude_unset=True))
     return CameraProfileRead.model_validate(changed)
 
 
 @profiles.delete("/{profile_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Delete a camera profile")
-def delete_profile(profile_id: int, session: SessionDep, _key: AdminKey) -> Response:
+def delete_profile(profile_id: DbId, session: SessionDep, _key: AdminKey) -> Response:
     camera_service.delete_camera_profile(session, profile_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
@@ -71,17 +71,17 @@ def create_rig(body: StereoRigCreate, session: SessionDep, _key: AdminKey) -> St
 
 
 @rigs.get("/{rig_id}", response_model=StereoRigRead, summary="Read a stereo rig")
-def get_rig(rig_id: int, session: SessionDep, _key: ViewerKey) -> StereoRigRead:
+def get_rig(rig_id: DbId, session: SessionDep, _key: ViewerKey) -> StereoRigRead:
     return StereoRigRead.model_validate(camera_service.get_stereo_rig(session, rig_id))
 
 
 @rigs.patch("/{rig_id}", response_model=StereoRigRead, summary="Change a stereo rig")
-def update_rig(rig_id: int, body: StereoRigUpdate, session: SessionDep, _key: AdminKey) -> StereoRigRead:
+def update_rig(rig_id: DbId, body: StereoRigUpdate, session: SessionDep, _key: AdminKey) -> StereoRigRead:
     changed = camera_service.update_stereo_rig(session, rig_id, body.model_dump(exclude_unset=True))
     return StereoRigRead.model_validate(changed)
 
 
 @rigs.delete("/{rig_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Delete a stereo rig")
-def delete_rig(rig_id: int, session: SessionDep, _key: AdminKey) -> Response:
+def delete_rig(rig_id: DbId, session: SessionDep, _key: AdminKey) -> Response:
     camera_service.delete_stereo_rig(session, rig_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)

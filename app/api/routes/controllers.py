@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Response, status
 
-from app.api.deps import AdminKey, SessionDep
+from app.api.deps import DbId, AdminKey, SessionDep
 from app.api.schemas.common import Page
 from app.api.schemas.controllers import ControllerCreate, ControllerRead, ControllerUpdate
 from app.services import controllers as controller_service
@@ -19,7 +19,7 @@ def list_controllers(
     session: SessionDep,
     _key: AdminKey,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=2**62)] = 0,
 ) -> Page[ControllerRead]:
     rows, total = controller_service.list_controllers(session, limit=limit, offset=offset)
     return Page[ControllerRead](
@@ -33,13 +33,13 @@ def create_controller(body: ControllerCreate, session: SessionDep, _key: AdminKe
 
 
 @router.get("/{controller_id}", response_model=ControllerRead, summary="Read a controller")
-def get_controller(controller_id: int, session: SessionDep, _key: AdminKey) -> ControllerRead:
+def get_controller(controller_id: DbId, session: SessionDep, _key: AdminKey) -> ControllerRead:
     return ControllerRead.model_validate(controller_service.get_controller(session, controller_id))
 
 
 @router.patch("/{controller_id}", response_model=ControllerRead, summary="Change a controller")
 def update_controller(
-    controller_id: int, body: ControllerUpdate, session: SessionDep, _key: AdminKey
+    controller_id: DbId, body: ControllerUpdate, session: SessionDep, _key: AdminKey
 ) -> ControllerRead:
     changed = controller_service.update_controller(session, controller_id, body.model_dump(exclude_unset=True))
     return ControllerRead.model_validate(changed)
@@ -48,6 +48,6 @@ def update_controller(
 @router.delete(
     "/{controller_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Remove a controller no LED uses"
 )
-def delete_controller(controller_id: int, session: SessionDep, _key: AdminKey) -> Response:
+def delete_controller(controller_id: DbId, session: SessionDep, _key: AdminKey) -> Response:
     controller_service.delete_controller(session, controller_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -8,7 +8,7 @@ from fastapi import APIRouter, File, Form, UploadFile
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 
-from app.api.deps import DeviceKey, SessionDep, SettingsDep
+from app.api.deps import DbId, DeviceKey, SessionDep, SettingsDep
 from app.api.schemas.camera_fixes import CameraFixRequest
 from app.algorithms.photodiode.channel import Receiver
 from app.api.schemas.fixes import FixRead
@@ -29,7 +29,7 @@ router = APIRouter(prefix="/venues/{venue_id}/fixes", tags=["fixes"])
     ),
 )
 def camera_fix(
-    venue_id: int,
+    venue_id: DbId,
     session: SessionDep,
     settings: SettingsDep,
     _key: DeviceKey,
@@ -79,7 +79,7 @@ def _to_params(request: CameraFixRequest) -> camera_fixes.CameraFixParams:
     summary="Fix from photodiode powers (or a raw CDMA sample stream)",
     description="Too few usable LEDs or an ambiguous geometry is a 200 with `position: null` and the reason.",
 )
-def pd_fix(venue_id: int, body: PdFixRequest, session: SessionDep, _key: DeviceKey) -> FixRead:
+def pd_fix(venue_id: DbId, body: PdFixRequest, session: SessionDep, _key: DeviceKey) -> FixRead:
     readings = [
         pd_fixes.PowerReading(
             led_id=m.led_id, beacon=None if m.beacon is None else (m.beacon.scheme, m.beacon.value),

@@ -10,7 +10,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from pydantic import TypeAdapter, ValidationError
 
-from app.api.deps import AdminKey, IfMatchDep, SessionDep, ViewerKey, map_etag
+from app.api.deps import DbId, AdminKey, IfMatchDep, SessionDep, ViewerKey, map_etag
 from app.api.schemas.leds import LedCreate, LedMapPut, LedMapRead, LedRead, LedUpdate
 from app.api.schemas.pd_fixes import CalibrationRequest
 from app.errors import InvalidInput, UnsupportedMediaType
@@ -46,7 +46,7 @@ def _map_read(venue_id: int, map_version: int, leds: list[Any]) -> LedMapRead:
     responses={200: {"content": {"text/csv": {}}}, 304: {"description": "Not modified (If-None-Match)"}},
 )
 def get_led_map(
-    venue_id: int,
+    venue_id: DbId,
     session: SessionDep,
     _key: ViewerKey,
     format: Annotated[Literal["json", "csv"], Query(description="Export format.")] = "json",
@@ -54,7 +54,8 @@ def get_led_map(
 ) -> Response:
     venue, leds = led_service.get_led_map(session, venue_id)
     etag = map_etag(venue.map_version)
-    if if_none_match is not None and etag in [tag.strip().removeprefix("W/") for tag in if_none_match.split(",")]:
+    tags = [] if if_none_match is None else [t.strip().removeprefix("W/") for t in if_none_match.split(",")]
+    if "*" in tags or etag in tags:  # If-None-Match compares weakly; "*" matches any current map
         return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers={"ETag": etag})
     if format == "csv":
         return Response(
@@ -77,7 +78,7 @@ def get_led_map(
     responses={412: {"description": "Stale If-Match"}, 428: {"description": "If-Match missing"}},
 )
 async def replace_led_map(
-    venue_id: int,
+    venue_id: DbId,
     request: Request,
     response: Response,
     session: SessionDep,
@@ -92,7 +93,7 @@ async def replace_led_map(
     return _map_read(venue_id, venue.map_version, stored)
 
 
-def _parse_led_map_body(raw: bytes, content_type: str, session: Any, venue_id: int) -> list[dict[str, Any]]:
+def _parse_led_map_body(raw: bytes, content_type: str, session: Any, venue_id: DbId) -> list[dict[str, Any]]:
     if content_type in ("application/json", "application/merge-patch+json") or content_type.endswith("+json"):
         try:
             data = json.loads(raw)
@@ -134,7 +135,7 @@ def _parse_led_map_body(raw: bytes, content_type: str, session: Any, venue_id: i
     "", response_model=LedRead, status_code=status.HTTP_201_CREATED, summary="Add one LED (If-Match optional)"
 )
 def create_led(
-    venue_id: int, body: LedCreate, response: Response, session: SessionDep, _key: AdminKey, if_match: IfMatchDep
+    venue_id: DbId, body: LedCreate, response: Response, session: SessionDep, _key: AdminKey, if_match: IfMatchDep
 ) -> LedRead:
     led = led_service.create_led(session, venue_id, body.model_dump(), if_match)
     response.headers["ETag"] = map_etag(led.venue.map_version)
@@ -147,7 +148,7 @@ def create_led(
     description="Stores the fit (bumping the map version) when `apply` and every LED could be fitted.",
 )
 def calibrate_leds(
-    venue_id: int, body: CalibrationRequest, session: SessionDep, _key: AdminKey, if_match: IfMatchDep, response: Response
+    venue_id: DbId, body: CalibrationRequest, session: SessionDep, _key: AdminKey, if_match: IfMatchDep, response: Response
 ) -> dict[str, Any]:
     from app.services import pd_fixes
 
@@ -167,14 +168,14 @@ def calibrate_leds(
 
 
 @router.get("/{led_id}", response_model=LedRead, summary="Read one LED")
-def get_led(venue_id: int, led_id: int, session: SessionDep, _key: ViewerKey) -> LedRead:
+def get_led(venue_id: DbId, led_id: DbId, session: SessionDep, _key: ViewerKey) -> LedRead:
     return LedRead.model_validate(led_service.get_led(session, venue_id, led_id))
 
 
 @router.patch("/{led_id}", response_model=LedRead, summary="Change one LED (If-Match optional)")
 def update_led(
-    venue_id: int,
-    led_id: int,
+    venue_id: DbId,
+    led_id: DbId,
     body: LedUpdate,
     response: Response,
     session: SessionDep,
@@ -187,6 +188,6 @@ def update_led(
 
 
 @router.delete("/{led_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Remove one LED (If-Match optional)")
-def delete_led(venue_id: int, led_id: int, session: SessionDep, _key: AdminKey, if_match: IfMatchDep) -> Response:
+def delete_led(venue_id: DbId, led_id: DbId, session: SessionDep, _key: AdminKey, if_match: IfMatchDep) -> Response:
     led_service.delete_led(session, venue_id, led_id, if_match)
     return Response(status_code=status.HTTP_204_NO_CONTENT)

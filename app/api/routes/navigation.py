@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response
 
-from app.api.deps import AdminKey, IfMatchDep, SessionDep, ViewerKey, map_etag
+from app.api.deps import DbId, AdminKey, IfMatchDep, SessionDep, ViewerKey, map_etag
 from app.api.schemas.navigation import PathGraphPut, PathGraphRead, RouteRead, RouteRequest, RouteStep
 from app.services import navigation
 
@@ -24,7 +24,7 @@ def _graph_read(stored: navigation.StoredGraph) -> PathGraphRead:
 
 
 @router.get("/paths", response_model=PathGraphRead, summary="Read the venue's path graph")
-def get_paths(venue_id: int, session: SessionDep, _key: ViewerKey, response: Response) -> PathGraphRead:
+def get_paths(venue_id: DbId, session: SessionDep, _key: ViewerKey, response: Response) -> PathGraphRead:
     stored = navigation.get_path_graph(session, venue_id)
     response.headers["ETag"] = map_etag(stored.map_version)
     return _graph_read(stored)
@@ -32,7 +32,7 @@ def get_paths(venue_id: int, session: SessionDep, _key: ViewerKey, response: Res
 
 @router.put("/paths", response_model=PathGraphRead, summary="Upload the path graph (nodes + edges; If-Match optional)")
 def put_paths(
-    venue_id: int, body: PathGraphPut, session: SessionDep, _key: AdminKey, if_match: IfMatchDep, response: Response
+    venue_id: DbId, body: PathGraphPut, session: SessionDep, _key: AdminKey, if_match: IfMatchDep, response: Response
 ) -> PathGraphRead:
     stored = navigation.put_path_graph(
         session, venue_id, [n.model_dump() for n in body.nodes], [e.model_dump() for e in body.edges], if_match
@@ -45,7 +45,7 @@ def put_paths(
     "/paths/generate", response_model=PathGraphRead, summary="Build the path graph from the LED grid (Paper A's safe paths)"
 )
 def generate_paths(
-    venue_id: int, session: SessionDep, _key: AdminKey, if_match: IfMatchDep, response: Response
+    venue_id: DbId, session: SessionDep, _key: AdminKey, if_match: IfMatchDep, response: Response
 ) -> PathGraphRead:
     stored = navigation.generate_from_led_grid(session, venue_id, if_match)
     response.headers["ETag"] = map_etag(stored.map_version)
@@ -58,7 +58,7 @@ def generate_paths(
     summary="Route from a point or fix to an LED, node or point",
     description="An unreachable target is a 200 with success=false and the reason; a start outside the venue is 422.",
 )
-def plan_route(venue_id: int, body: RouteRequest, session: SessionDep, _key: ViewerKey) -> RouteRead:
+def plan_route(venue_id: DbId, body: RouteRequest, session: SessionDep, _key: ViewerKey) -> RouteRead:
     if body.start is not None:
         start = (body.start.x_m, body.start.y_m)
     else:

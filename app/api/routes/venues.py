@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, status
 
-from app.api.deps import AdminKey, SessionDep, ViewerKey
+from app.api.deps import DbId, AdminKey, SessionDep, ViewerKey
 from app.api.schemas.common import Page
 from app.api.schemas.venues import VenueCreate, VenueRead, VenueUpdate
 from app.services import venues as venue_service
@@ -19,7 +19,7 @@ def list_venues(
     session: SessionDep,
     _key: ViewerKey,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=2**62)] = 0,
 ) -> Page[VenueRead]:
     rows, total = venue_service.list_venues(session, limit=limit, offset=offset)
     return Page[VenueRead](
@@ -33,12 +33,12 @@ def create_venue(body: VenueCreate, session: SessionDep, _key: AdminKey) -> Venu
 
 
 @router.get("/{venue_id}", response_model=VenueRead, summary="Read a venue")
-def get_venue(venue_id: int, session: SessionDep, _key: ViewerKey) -> VenueRead:
+def get_venue(venue_id: DbId, session: SessionDep, _key: ViewerKey) -> VenueRead:
     return VenueRead.model_validate(venue_service.get_venue(session, venue_id))
 
 
 @router.patch("/{venue_id}", response_model=VenueRead, summary="Change a venue")
-def update_venue(venue_id: int, body: VenueUpdate, session: SessionDep, _key: AdminKey) -> VenueRead:
+def update_venue(venue_id: DbId, body: VenueUpdate, session: SessionDep, _key: AdminKey) -> VenueRead:
     changes = body.model_dump(exclude_unset=True)
     return VenueRead.model_validate(venue_service.update_venue(session, venue_id, changes))
 
@@ -46,5 +46,5 @@ def update_venue(venue_id: int, body: VenueUpdate, session: SessionDep, _key: Ad
 @router.delete(
     "/{venue_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Delete a venue with its LEDs and paths"
 )
-def delete_venue(venue_id: int, session: SessionDep, _key: AdminKey) -> None:
+def delete_venue(venue_id: DbId, session: SessionDep, _key: AdminKey) -> None:
     venue_service.delete_venue(session, venue_id)

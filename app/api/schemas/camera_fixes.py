@@ -5,9 +5,9 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
-from app.api.schemas.cameras import REAR_CAMERA_R_DEVICE_CAM
+from app.api.schemas.cameras import REAR_CAMERA_R_DEVICE_CAM, check_distortion
 from app.api.schemas.common import InputModel, RotationMatrix
 
 
@@ -26,6 +26,17 @@ class InlineCamera(InputModel):
     readout_axis: Literal["rows", "columns"] = "rows"
     R_device_cam: RotationMatrix = Field(default_factory=lambda: [row[:] for row in REAR_CAMERA_R_DEVICE_CAM])
     mirrored: bool = False
+
+    @field_validator("distortion")
+    @classmethod
+    def _distortion_ok(cls, value: list[float]) -> list[float]:
+        return check_distortion(value)
+
+    @model_validator(mode="after")
+    def _principal_point_inside(self) -> InlineCamera:
+        if not (0 <= self.cx_px <= self.width_px and 0 <= self.cy_px <= self.height_px):
+            raise ValueError("the principal point (cx_px, cy_px) must lie inside the image")
+        return self
 
 
 class ImuReadingIn(InputModel):
@@ -54,7 +65,7 @@ class ImuReadingIn(InputModel):
 class CameraFixRequest(InputModel):
     """The ``params`` part of ``POST /v1/venues/{venue_id}/fixes/camera``."""
 
-    camera_profile_id: int | None = Field(None, ge=1)
+    camera_profile_id: int | None = Field(None, ge=1, le=2**63 - 1)
     camera: InlineCamera | None = None
     imu: ImuReadingIn | None = None
     decoder: Literal["robust", "fwr", "classic"] = Field(

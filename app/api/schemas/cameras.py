@@ -15,7 +15,7 @@ REAR_CAMERA_R_DEVICE_CAM = [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]
 IDENTITY = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
 
 
-def _check_distortion(coefficients: list[float]) -> list[float]:
+def check_distortion(coefficients: list[float]) -> list[float]:
     if len(coefficients) not in (0, 4, 5, 8, 12, 14):
         raise ValueError("OpenCV takes 0, 4, 5, 8, 12 or 14 distortion coefficients")
     return coefficients
@@ -44,7 +44,7 @@ class CameraProfileCreate(InputModel):
     @field_validator("distortion")
     @classmethod
     def _distortion_ok(cls, value: list[float]) -> list[float]:
-        return _check_distortion(value)
+        return check_distortion(value)
 
     @model_validator(mode="after")
     def _principal_point_inside(self) -> CameraProfileCreate:
@@ -73,7 +73,7 @@ class CameraProfileUpdate(UpdateModel):
     @field_validator("distortion")
     @classmethod
     def _distortion_ok(cls, value: list[float] | None) -> list[float] | None:
-        return None if value is None else _check_distortion(value)
+        return None if value is None else check_distortion(value)
 
 
 class CameraProfileRead(ReadModel):
@@ -97,8 +97,8 @@ class CameraProfileRead(ReadModel):
 
 class StereoRigCreate(InputModel):
     name: str = Field(min_length=1, max_length=200)
-    left_camera_id: int = Field(ge=1)
-    right_camera_id: int = Field(ge=1)
+    left_camera_id: int = Field(ge=1, le=2**63 - 1)
+    right_camera_id: int = Field(ge=1, le=2**63 - 1)
     R_right_left: RotationMatrix = Field(default_factory=lambda: [row[:] for row in IDENTITY])
     t_right_left_m: list[float] = Field(
         min_length=3, max_length=3, description="Translation left→right camera (m), OpenCV stereo T."
@@ -115,11 +115,18 @@ class StereoRigCreate(InputModel):
 
 class StereoRigUpdate(UpdateModel):
     name: str | None = Field(None, min_length=1, max_length=200)
-    left_camera_id: int | None = Field(None, ge=1)
-    right_camera_id: int | None = Field(None, ge=1)
+    left_camera_id: int | None = Field(None, ge=1, le=2**63 - 1)
+    right_camera_id: int | None = Field(None, ge=1, le=2**63 - 1)
     R_right_left: RotationMatrix | None = None
     t_right_left_m: list[float] | None = Field(None, min_length=3, max_length=3)
     R_imu_rig: RotationMatrix | None = None
+
+    @field_validator("t_right_left_m")
+    @classmethod
+    def _non_zero_baseline(cls, value: list[float] | None) -> list[float] | None:
+        if value is not None and sum(v * v for v in value) ** 0.5 < 1e-3:
+            raise ValueError("the stereo baseline must be at least 1 mm")
+        return value
 
 
 class StereoRigRead(ReadModel):

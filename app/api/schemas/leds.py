@@ -43,7 +43,7 @@ class _LedFields(InputModel):
     )
     calibrated_order: float | None = Field(None, gt=0, le=200, description="Calibrated Lambertian m.")
     cdma_code_index: int | None = Field(None, ge=0, le=4095)
-    controller_id: int | None = Field(None, ge=1)
+    controller_id: int | None = Field(None, ge=1, le=2**63 - 1)
     channel: int | None = Field(None, ge=0, le=65535)
 
     @model_validator(mode="after")
@@ -80,8 +80,15 @@ class LedUpdate(UpdateModel):
     calibrated_gain: float | None = Field(None, gt=0)
     calibrated_order: float | None = Field(None, gt=0, le=200)
     cdma_code_index: int | None = Field(None, ge=0, le=4095)
-    controller_id: int | None = Field(None, ge=1)
+    controller_id: int | None = Field(None, ge=1, le=2**63 - 1)
     channel: int | None = Field(None, ge=0, le=65535)
+
+
+    @model_validator(mode="after")
+    def _one_lambertian_spec(self) -> LedUpdate:
+        if self.lambertian_order is not None and self.half_power_angle_deg is not None:
+            raise ValueError("give lambertian_order or half_power_angle_deg, not both")
+        return self
 
 
 class LedRead(ReadModel):

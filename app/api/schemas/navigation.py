@@ -59,7 +59,7 @@ class FixPosition(InputModel):
 class RouteTargetIn(InputModel):
     """Exactly one of: an LED (by id or beacon), a node of the path graph, or a point."""
 
-    led_id: int | None = Field(None, ge=1)
+    led_id: int | None = Field(None, ge=1, le=2**63 - 1)
     beacon: Beacon | None = None
     node: str | None = Field(None, max_length=100)
     point: XY | None = None

@@ -14,7 +14,7 @@ from app.api.schemas.leds import Beacon
 class PowerMeasurement(InputModel):
     """One LED's received power, named by LED id or by beacon."""
 
-    led_id: int | None = Field(None, ge=1)
+    led_id: int | None = Field(None, ge=1, le=2**63 - 1)
     beacon: Beacon | None = None
     power: float = Field(ge=0, description="W for physical LEDs; the calibrated unit for LEDs with a gain K. 0 = no signal.")
     sigma: float | None = Field(None, gt=0, description="1-σ noise of the power, same unit; enables weighting and the CRLB.")
@@ -41,7 +41,7 @@ class ReceiverIn(InputModel):
     area_m2: float = Field(1e-4, gt=0, le=1, description="Photodiode area (Paper C: 1 cm²).")
     fov_deg: float = Field(90.0, gt=0, le=90, description="Field-of-view semi-angle.")
     filter_gain: float = Field(1.0, gt=0)
-    concentrator_index: float | None = Field(None, gt=0, description="Refractive index of an ideal CPC; none = no concentrator.")
+    concentrator_index: float | None = Field(None, ge=1, description="Refractive index of an ideal CPC; none = no concentrator.")
     responsivity_a_per_w: float = Field(0.53, gt=0)
 
 
@@ -51,7 +51,7 @@ class PdAttitude(InputModel):
 
 
 class PdFixRequest(InputModel):
-    measurements: list[PowerMeasurement] | None = Field(None, max_length=1000)
+    measurements: list[PowerMeasurement] | None = Field(None, min_length=1, max_length=1000)
     samples: SampleStreamIn | None = None
     receiver: ReceiverIn = Field(default_factory=ReceiverIn)
     solver: Literal["lsq", "immune", "trilateration"] = Field(
@@ -62,7 +62,7 @@ class PdFixRequest(InputModel):
         None, gt=0, description="Height prior (default 2.5 m): resolves the mirror solution of rectangular LED layouts."
     )
     imu: PdAttitude | None = Field(None, description="Receiver tilt; default: facing straight up.")
-    seed: int | None = Field(None, description="Random seed of the immune algorithm (reproducible runs).")
+    seed: int | None = Field(None, ge=0, le=2**63 - 1, description="Random seed of the immune algorithm (reproducible runs).")
     device_id: str | None = Field(None, max_length=200)
     timestamp: datetime | None = None
 
