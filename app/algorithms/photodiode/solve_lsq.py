@@ -173,18 +173,12 @@ class _Problem:
         return self._eval(x)[1]
 
 
-def _solve_spd(h: FloatArray, rhs: FloatArray) -> FloatArray:
-    """Solve H δ = rhs for a small (k ≤ 3) symmetric positive-definite H by Cholesky in plain floats.
+def _cholesky_solve(a: list[list[float]], b: list[float]) -> list[float]:
+    """Solve A x = b for a small symmetric positive-definite A (lists of floats) by Cholesky, A = L Lᵀ.
 
-    numpy.linalg.solve costs ~30 µs of call overhead on a 3×3 system; this costs a few µs. Raises
-    LinAlgError when H is not positive definite (the caller then raises λ).
+    Raises LinAlgError when A is not positive definite (the caller then raises λ).
     """
-    k = h.shape[0]
-    if k > 3:
-        return np.linalg.solve(h, rhs)
-    a = h.tolist()
-    b = rhs.tolist()
-    # H = L Lᵀ
+    k = len(b)
     L = [[0.0] * k for _ in range(k)]
     for i in range(k):
         for j in range(i + 1):
@@ -195,14 +189,13 @@ def _solve_spd(h: FloatArray, rhs: FloatArray) -> FloatArray:
                 L[i][i] = math.sqrt(acc)
             else:
                 L[i][j] = acc / L[j][j]
-    # L y = b, then Lᵀ δ = y
-    y = [0.0] * k
+    y = [0.0] * k  # L y = b
     for i in range(k):
         y[i] = (b[i] - sum(L[i][q] * y[q] for q in range(i))) / L[i][i]
-    x = [0.0] * k
+    x = [0.0] * k  # Lᵀ x = y
     for i in reversed(range(k)):
         x[i] = (y[i] - sum(L[q][i] * x[q] for q in range(i + 1, k))) / L[i][i]
-    return np.array(x)
+    return x
 
 
 def _lm(problem: _Problem, x0: FloatArray, lo: FloatArray, hi: FloatArray, params: LsqParams) -> _Fit:
@@ -228,15 +221,15 @@ def _lm(problem: _Problem, x0: FloatArray, lo: FloatArray, hi: FloatArray, param
         idx = [a for a in range(k) if free[a]]
         if not idx:
             break
-        hf = np.array([[h[a][b] for b in idx] for a in idx])
-        hf.flat[:: len(idx) + 1] *= 1.0 + lam  # H + λ diag(H)
+        # H + λ diag(H) on the free variables
+        hf = [[h[a][b] * (1.0 + lam) if a == b else h[a][b] for b in idx] for a in idx]
         try:
-            sub = _solve_spd(hf, -np.array([g[a] for a in idx]))
+            sub = _cholesky_solve(hf, [-g[a] for a in idx])
         except np.linalg.LinAlgError:
             lam *= 4.0
             continue
         step = [0.0] * k
-        for a, value in zip(idx, sub.tolist()):
+        for a, value in zip(idx, sub):
             step[a] = value
         x_new = [min(max(x[a] + step[a], lo_l[a]), hi_l[a]) for a in range(k)]
         moved = max(abs(x_new[a] - x[a]) for a in range(k))
@@ -250,6 +243,8 @@ def _lm(problem: _Problem, x0: FloatArray, lo: FloatArray, hi: FloatArray, param
             x, r, rows, cost = x_new, r_new, rows_new, cost_new
             njev += 1
             lam = max(lam / 3.0, 1e-12)
+            # 1e-10, not looser: the twin (ambiguity) test compares two minima's costs, and near the
+            # ridge where they merge a looser stop turned "ambiguous" into confident fixes 10–17 cm off
             if rel < 1e-10:
                 break
         else:
