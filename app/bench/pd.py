@@ -80,10 +80,43 @@ def run(config: PdBenchConfig, out: Path) -> dict[str, Any]:
             per_point.append(record)
         result["snr"].append({"snr_db": snr, **_summaries(per_point)})
         print(render_snr(result["snr"][-1]))
+    result["timing"] = bench_timing(grid, leds, receiver, rng, snr_db=config.snrs_db[len(config.snrs_db) // 2])
+    print(render_timing(result["timing"]))
     result["elapsed_s"] = time.perf_counter() - started
     write_json(out, result)
     print(f"wrote {out} ({result['elapsed_s']:.0f} s)")
     return result
+
+
+def bench_timing(grid: np.ndarray, leds: list, receiver: Any, rng: np.random.Generator, *, snr_db: float) -> dict[str, Any]:
+    """Time per fix of each solver on its own: one solver over all points, then the next.
+
+    (The accuracy loop above interleaves the solvers per point; lsq timed there, right after each
+    120 ms immune run, reads ~40 % slower — the cause is not pinned down.)
+    """
+    samples = simulate_powers(grid, tuple(leds), receiver, rng, snr_db=snr_db)
+    rows = []
+    for solver, known_z in (("lsq", False), ("lsq", True), ("trilateration", False), ("immune", False)):
+        times = []
+        for k, truth in enumerate(grid):
+            t0 = time.perf_counter()
+            run_pd_solver(
+                solver, samples.measured[k], leds, receiver, sigmas=samples.sigmas[k],  # type: ignore[arg-type]
+                height_m=float(truth[2]) if known_z else None, R_world_device=None, room_size_m=ROOM_M,
+                z_range_m=Z_PRIOR_M, seed=k,
+            )  # fmt: skip
+            times.append((time.perf_counter() - t0) * 1000)
+        rows.append({"solver": solver + (" (known z)" if known_z else ""), "ms": summarize(times)})
+    return {"snr_db": snr_db, "points": len(grid), "rows": rows}
+
+
+def render_timing(section: dict[str, Any]) -> str:
+    rows = [[r["solver"], fmt(r["ms"]["median"], 1, 3), fmt(r["ms"]["p95"], 1, 3), fmt(r["ms"]["max"], 1, 3)]
+            for r in section["rows"]]  # fmt: skip
+    return table(
+        f"PD time per fix, each solver timed on its own ({section['points']} points, {section['snr_db']:.0f} dB), ms",
+        ["solver", "median", "p95", "max"], rows,
+    )
 
 
 def _summaries(points: list[dict[str, Any]]) -> dict[str, Any]:
