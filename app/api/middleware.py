@@ -15,6 +15,7 @@ from app.api.problems import PROBLEM_MEDIA_TYPE, PROBLEM_TYPE_BASE
 from app.observability import request_id_var
 
 access_logger = logging.getLogger("app.access")
+error_logger = logging.getLogger("app.api")
 _REQUEST_ID_PATTERN = re.compile(r"^[\w.\-]{1,128}$")
 
 
@@ -45,7 +46,7 @@ class RequestContextMiddleware:
             await self.app(scope, receive, send_with_id)
         except Exception:
             # a bug: log it with the request id, answer a 500 problem that carries the id too
-            access_logger.getChild("error").error(
+            error_logger.error(
                 "unhandled error on %s %s", scope.get("method"), scope.get("path"), exc_info=True
             )
             if scope["type"] != "http" or status_holder["status"]:

@@ -1,13 +1,13 @@
 """RFC 9457 problem details: the one place where errors become HTTP responses.
 
 Each domain-error family maps to one status; validation errors to 422; Starlette's HTTP errors
-(unknown route, wrong method, body too large) keep their status. Anything else is a bug: it is
-logged with its traceback and answered with a plain 500 problem that does not leak internals.
+(unknown route, wrong method, body too large) keep their status. Anything else is a bug:
+``RequestContextMiddleware`` logs it with its traceback and the request id and answers a 500 problem
+that does not leak internals.
 """
 
 from __future__ import annotations
 
-import logging
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -19,7 +19,6 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from app import errors
 from app.observability import request_id_var
 
-logger = logging.getLogger("app.api")
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 PROBLEM_TYPE_BASE = "https://vlp.dev/problems/"
@@ -120,19 +119,7 @@ async def _http_error(request: Request, error: Exception) -> JSONResponse:
     )
 
 
-async def _unexpected_error(request: Request, error: Exception) -> JSONResponse:
-    logger.error("unhandled error on %s %s", request.method, request.url.path, exc_info=error)
-    return problem_response(
-        500,
-        code="internal-error",
-        title="Internal server error",
-        detail="the server failed to handle this request; the error was logged with the request id",
-        instance=request.url.path,
-    )
-
-
 def install_problem_handlers(app: FastAPI) -> None:
     app.add_exception_handler(errors.VlpError, _vlp_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
-    app.add_exception_handler(Exception, _unexpected_error)

@@ -31,7 +31,7 @@ from app.algorithms.camera.solve_joint import solve_camera_fix
 from app.errors import InvalidInput
 from app.persistence.models import Led, Venue
 from app.services.cameras import get_camera_profile
-from app.services.fix_uncertainty import uncertainty_from_covariance
+from app.services.fix_records import fix_record, uncertainty_from_covariance
 from app.services.frames import decode_frame
 from app.services.leds import get_led_map
 
@@ -100,21 +100,21 @@ class CameraFixParams:
     options: dict[str, Any] = field(default_factory=dict)
 
 
-def camera_spec_from_profile(session: Session, profile_id: int) -> CameraSpec:
-    profile = get_camera_profile(session, profile_id)
+def camera_spec_from(camera: Any) -> CameraSpec:
+    """A CameraSpec (SI units) from anything with the camera-profile fields: a stored profile or an inline camera."""
     return CameraSpec(
-        width_px=profile.width_px,
-        height_px=profile.height_px,
-        fx_px=profile.fx_px,
-        fy_px=profile.fy_px,
-        cx_px=profile.cx_px,
-        cy_px=profile.cy_px,
-        distortion=tuple(profile.distortion),
-        row_time_s=profile.row_time_us * 1e-6,
-        exposure_s=None if profile.exposure_us is None else profile.exposure_us * 1e-6,
-        R_device_cam=tuple(tuple(row) for row in profile.R_device_cam),
-        mirrored=profile.mirrored,
-        readout_axis=profile.readout_axis,
+        width_px=camera.width_px,
+        height_px=camera.height_px,
+        fx_px=camera.fx_px,
+        fy_px=camera.fy_px,
+        cx_px=camera.cx_px,
+        cy_px=camera.cy_px,
+        distortion=tuple(camera.distortion),
+        row_time_s=camera.row_time_us * 1e-6,
+        exposure_s=None if camera.exposure_us is None else camera.exposure_us * 1e-6,
+        R_device_cam=tuple(tuple(row) for row in camera.R_device_cam),
+        mirrored=camera.mirrored,
+        readout_axis=camera.readout_axis,
     )
 
 
@@ -129,20 +129,23 @@ def locate_from_frame(
     venue, rows = get_led_map(session, venue_id)
     leds = [MapLed.from_row(row) for row in rows]
     if params.camera_profile_id is not None:
-        spec = camera_spec_from_profile(session, params.camera_profile_id)
+        spec = camera_spec_from(get_camera_profile(session, params.camera_profile_id))
     elif params.camera is not None:
         spec = params.camera
     else:
         raise InvalidInput("give camera_profile_id or an inline camera")
     session.close()  # nothing more to read: free the connection before the CPU work
+    timings["load_map_ms"] = (time.perf_counter() - clock) * 1000.0
 
+    start = time.perf_counter()
     frame = decode_frame(
         frame_bytes, max_pixels=max_pixels, raw_width_px=params.raw_width_px, raw_height_px=params.raw_height_px
     )
-    timings["decode_image_ms"] = _lap(clock)
+    timings["decode_image_ms"] = (time.perf_counter() - start) * 1000.0
+    start = time.perf_counter()
     grey, camera, to_upload_px = prepare_frame(frame.grey, spec)
     imu = venue_attitude(params.imu, venue)
-    timings["prepare_ms"] = _lap(clock, sum(timings.values()))
+    timings["prepare_ms"] = (time.perf_counter() - start) * 1000.0
 
     estimate, observed, stage_ms = run_camera_pipeline(
         grey, camera, spec.row_time_s, spec.exposure_s, leds, imu,
@@ -406,33 +409,13 @@ def fix_from_estimate(
     modality: str = "camera",
 ) -> dict[str, Any]:
     """A ``FixRead``-shaped dict from a solver result."""
-    position = None
     uncertainty = None
-    if estimate.success and estimate.position_world_m is not None:
-        x, y, z = (float(c) for c in estimate.position_world_m)
-        position = {"x_m": x, "y_m": y, "z_m": z}
-        if estimate.covariance_m2 is not None:
-            uncertainty = uncertainty_from_covariance(estimate.covariance_m2)
-    heading = None
-    if estimate.success and estimate.heading_deg is not None:
-        heading = geometry.wrap_deg(float(estimate.heading_deg))
-    return {
-        "venue_id": venue.id,
-        "map_version": venue.map_version,
-        "modality": modality,
-        "method": method,
-        "decoder": decoder,
-        "device_id": device_id,
-        "position": position,
-        "heading_deg": heading,
-        "uncertainty": uncertainty,
-        "residual": estimate.residual_px,
-        "leds": observed,
-        "no_fix_reason": None if estimate.success else (estimate.reason or "no fix"),
-        "timings_ms": {k: round(v, 3) for k, v in timings.items()},
-        "timestamp": timestamp,
-    }
-
-
-def _lap(clock: float, already_ms: float = 0.0) -> float:
-    return (time.perf_counter() - clock) * 1000.0 - already_ms
+    if estimate.covariance_m2 is not None:
+        uncertainty = uncertainty_from_covariance(estimate.covariance_m2)
+    heading = None if estimate.heading_deg is None else geometry.wrap_deg(float(estimate.heading_deg))
+    return fix_record(
+        venue=venue, modality=modality, method=method, decoder=decoder, success=estimate.success,
+        reason=estimate.reason, position_m=estimate.position_world_m, uncertainty=uncertainty,
+        heading_deg=heading, residual=estimate.residual_px, leds=observed, timings_ms=timings,
+        timestamp=timestamp, device_id=device_id,
+    )  # fmt: skip

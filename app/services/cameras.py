@@ -6,11 +6,11 @@ from collections.abc import Mapping
 from typing import Any
 
 from sqlalchemy import func, or_, select
-from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.errors import Conflict, InvalidInput, NotFound
 from app.persistence.models import CameraProfile, StereoRig
+from app.services.unique_names import commit_named, ensure_name_free
 
 
 def get_camera_profile(session: Session, profile_id: int) -> CameraProfile:
@@ -27,10 +27,10 @@ def list_camera_profiles(session: Session, *, limit: int, offset: int) -> tuple[
 
 
 def create_camera_profile(session: Session, fields: Mapping[str, Any]) -> CameraProfile:
-    _name_free(session, CameraProfile, fields["name"], "camera profile")
+    ensure_name_free(session, CameraProfile, fields["name"], "camera profile")
     profile = CameraProfile(**fields)
     session.add(profile)
-    _commit(session, "camera profile", fields["name"])
+    commit_named(session, "camera profile", fields["name"])
     session.refresh(profile)
     return profile
 
@@ -38,13 +38,13 @@ def create_camera_profile(session: Session, fields: Mapping[str, Any]) -> Camera
 def update_camera_profile(session: Session, profile_id: int, changes: Mapping[str, Any]) -> CameraProfile:
     profile = get_camera_profile(session, profile_id)
     if "name" in changes and changes["name"] != profile.name:
-        _name_free(session, CameraProfile, changes["name"], "camera profile")
+        ensure_name_free(session, CameraProfile, changes["name"], "camera profile")
     for key, value in changes.items():
         setattr(profile, key, value)
     if not (0 <= profile.cx_px <= profile.width_px and 0 <= profile.cy_px <= profile.height_px):
         session.rollback()
         raise InvalidInput("the principal point (cx_px, cy_px) must lie inside the image")
-    _commit(session, "camera profile", profile.name)
+    commit_named(session, "camera profile", profile.name)
     session.refresh(profile)
     return profile
 
@@ -78,11 +78,11 @@ def list_stereo_rigs(session: Session, *, limit: int, offset: int) -> tuple[list
 
 
 def create_stereo_rig(session: Session, fields: Mapping[str, Any]) -> StereoRig:
-    _name_free(session, StereoRig, fields["name"], "stereo rig")
+    ensure_name_free(session, StereoRig, fields["name"], "stereo rig")
     _cameras_exist(session, fields["left_camera_id"], fields["right_camera_id"])
     rig = StereoRig(**fields)
     session.add(rig)
-    _commit(session, "stereo rig", fields["name"])
+    commit_named(session, "stereo rig", fields["name"])
     session.refresh(rig)
     return rig
 
@@ -90,13 +90,13 @@ def create_stereo_rig(session: Session, fields: Mapping[str, Any]) -> StereoRig:
 def update_stereo_rig(session: Session, rig_id: int, changes: Mapping[str, Any]) -> StereoRig:
     rig = get_stereo_rig(session, rig_id)
     if "name" in changes and changes["name"] != rig.name:
-        _name_free(session, StereoRig, changes["name"], "stereo rig")
+        ensure_name_free(session, StereoRig, changes["name"], "stereo rig")
     _cameras_exist(
         session, changes.get("left_camera_id", rig.left_camera_id), changes.get("right_camera_id", rig.right_camera_id)
     )
     for key, value in changes.items():
         setattr(rig, key, value)
-    _commit(session, "stereo rig", rig.name)
+    commit_named(session, "stereo rig", rig.name)
     session.refresh(rig)
     return rig
 
@@ -112,16 +112,3 @@ def _cameras_exist(session: Session, left_id: int, right_id: int) -> None:
     for role, profile_id in (("left", left_id), ("right", right_id)):
         if session.get(CameraProfile, profile_id) is None:
             raise InvalidInput(f"{role}_camera_id {profile_id}: camera profile does not exist")
-
-
-def _name_free(session: Session, model: type, name: str, what: str) -> None:
-    if session.scalar(select(model.id).where(model.name == name)) is not None:  # type: ignore[attr-defined]
-        raise Conflict(f"a {what} named {name!r} already exists")
-
-
-def _commit(session: Session, what: str, name: str) -> None:
-    try:
-        session.commit()
-    except IntegrityError as error:
-        session.rollback()
-        raise Conflict(f"a {what} named {name!r} already exists") from error

@@ -6,11 +6,11 @@ from collections.abc import Mapping
 from typing import Any
 
 from sqlalchemy import func, select
-from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.errors import Conflict, NotFound
 from app.persistence.models import Controller, Led
+from app.services.unique_names import commit_named, ensure_name_free
 
 
 def get_controller(session: Session, controller_id: int) -> Controller:
@@ -27,10 +27,10 @@ def list_controllers(session: Session, *, limit: int, offset: int) -> tuple[list
 
 
 def create_controller(session: Session, fields: Mapping[str, Any]) -> Controller:
-    _check_name_free(session, fields["name"])
+    ensure_name_free(session, Controller, fields["name"], "controller")
     controller = Controller(**fields)
     session.add(controller)
-    _commit(session, fields["name"])
+    commit_named(session, "controller", fields["name"])
     session.refresh(controller)
     return controller
 
@@ -38,10 +38,10 @@ def create_controller(session: Session, fields: Mapping[str, Any]) -> Controller
 def update_controller(session: Session, controller_id: int, changes: Mapping[str, Any]) -> Controller:
     controller = get_controller(session, controller_id)
     if "name" in changes and changes["name"] != controller.name:
-        _check_name_free(session, changes["name"])
+        ensure_name_free(session, Controller, changes["name"], "controller")
     for key, value in changes.items():
         setattr(controller, key, value)
-    _commit(session, changes.get("name", controller.name))
+    commit_named(session, "controller", controller.name)
     session.refresh(controller)
     return controller
 
@@ -56,16 +56,3 @@ def delete_controller(session: Session, controller_id: int) -> None:
         )
     session.delete(controller)
     session.commit()
-
-
-def _check_name_free(session: Session, name: str) -> None:
-    if session.scalar(select(Controller.id).where(Controller.name == name)) is not None:
-        raise Conflict(f"a controller named {name!r} already exists")
-
-
-def _commit(session: Session, name: str) -> None:
-    try:
-        session.commit()
-    except IntegrityError as error:
-        session.rollback()
-        raise Conflict(f"a controller named {name!r} already exists") from error

@@ -28,7 +28,7 @@ from app.algorithms.photodiode.solve_lsq import solve_lsq
 from app.algorithms.photodiode.solve_trilateration import solve_trilateration
 from app.errors import InvalidInput, NotFound
 from app.persistence.models import Led, Venue
-from app.services.fix_uncertainty import uncertainty_from_covariance
+from app.services.fix_records import fix_record, uncertainty_from_covariance
 from app.services.leds import get_led_map
 from app.services.venues import IfMatch, claim_map_version
 
@@ -218,12 +218,10 @@ def fix_from_rss(
     timestamp: datetime,
     device_id: str | None,
 ) -> dict[str, Any]:
-    position = None
-    uncertainty = None
+    uncertainty: dict[str, Any] = {}
     if result.success and result.position_m is not None:
-        x, y, z = (float(v) for v in result.position_m)
-        position = {"x_m": x, "y_m": y, "z_m": z}
-        uncertainty = {} if result.covariance_m2 is None else uncertainty_from_covariance(result.covariance_m2)
+        if result.covariance_m2 is not None:
+            uncertainty = uncertainty_from_covariance(result.covariance_m2)
         if sigmas is not None:
             bound = position_crlb(result.position_m, list(emitters), receiver, sigmas, known_height=known_height,
                                   R_world_device=R_world_device)  # fmt: skip
@@ -245,13 +243,11 @@ def fix_from_rss(
                 "snr_db": 20 * math.log10(power / sigma) if sigma and sigma > 0 and power > 0 else None,
             }
         )
-    return {
-        "venue_id": venue.id, "map_version": venue.map_version, "modality": "pd", "method": result.method,
-        "decoder": None, "device_id": device_id, "position": position, "heading_deg": None,
-        "uncertainty": uncertainty or None, "residual": result.residual, "leds": observed,
-        "no_fix_reason": None if result.success else (result.reason or "no fix"),
-        "timings_ms": {k: round(v, 3) for k, v in timings.items()}, "timestamp": timestamp,
-    }  # fmt: skip
+    return fix_record(
+        venue=venue, modality="pd", method=result.method, success=result.success, reason=result.reason,
+        position_m=result.position_m, uncertainty=uncertainty, residual=result.residual, leds=observed,
+        timings_ms=timings, timestamp=timestamp, device_id=device_id,
+    )  # fmt: skip
 
 
 # --- calibration -----------------------------------------------------------------------------------

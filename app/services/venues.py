@@ -6,11 +6,11 @@ from collections.abc import Mapping
 from typing import Any
 
 from sqlalchemy import func, select, update
-from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from app.errors import Conflict, InvalidInput, NotFound, PreconditionFailed, PreconditionRequired
+from app.errors import InvalidInput, NotFound, PreconditionFailed, PreconditionRequired
 from app.persistence.models import Venue
+from app.services.unique_names import commit_named, ensure_name_free
 
 #: tolerance (m) when checking that an LED lies inside its venue's box; absorbs float round-off
 BOX_TOLERANCE_M = 1e-9
@@ -33,10 +33,10 @@ def list_venues(session: Session, *, limit: int, offset: int) -> tuple[list[Venu
 
 
 def create_venue(session: Session, fields: Mapping[str, Any]) -> Venue:
-    _check_name_free(session, fields["name"])
+    ensure_name_free(session, Venue, fields["name"], "venue")
     venue = Venue(**fields)
     session.add(venue)
-    _commit(session, f"a venue named {fields['name']!r} already exists")
+    commit_named(session, "venue", fields["name"])
     session.refresh(venue)
     return venue
 
@@ -44,7 +44,7 @@ def create_venue(session: Session, fields: Mapping[str, Any]) -> Venue:
 def update_venue(session: Session, venue_id: int, changes: Mapping[str, Any]) -> Venue:
     venue = get_venue(session, venue_id)
     if "name" in changes and changes["name"] != venue.name:
-        _check_name_free(session, changes["name"])
+        ensure_name_free(session, Venue, changes["name"], "venue")
     for key, value in changes.items():
         setattr(venue, key, value)
     outside = [led for led in venue.leds if not led_inside_venue(venue, led.x_m, led.y_m, led.z_m)]
@@ -63,7 +63,7 @@ def update_venue(session: Session, venue_id: int, changes: Mapping[str, Any]) ->
             f"the new size would leave {len(outside)} LED(s) outside the venue ({labels}); "
             "move or delete them first"
         )
-    _commit(session, f"a venue named {changes.get('name')!r} already exists")
+    commit_named(session, "venue", venue.name)
     session.refresh(venue)
     return venue
 
@@ -115,17 +115,3 @@ def claim_map_version(session: Session, venue: Venue, if_match: IfMatch, *, requ
         raise PreconditionFailed(f"the LED map of venue {venue.id} changed while this request ran; retry")
     session.refresh(venue, ["map_version"])
     return venue.map_version
-
-
-def _check_name_free(session: Session, name: str) -> None:
-    if session.scalar(select(Venue.id).where(Venue.name == name)) is not None:
-        raise Conflict(f"a venue named {name!r} already exists")
-
-
-def _commit(session: Session, conflict_message: str) -> None:
-    try:
-        session.commit()
-    except IntegrityError as error:
-        session.rollback()
-        raise Conflict(conflict_message) from error
-

@@ -8,6 +8,7 @@ heading ψ clockwise from venue +y).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -233,3 +234,13 @@ def validate_imu(imu: object, name: str = "imu", *, optional: bool = True) -> No
         return
     if not isinstance(imu, ImuAttitude):
         raise ValueError(f"{name} must be an ImuAttitude, got {type(imu).__name__}")
+
+
+def validate_solver_inputs(observations: object, camera: object, imu: object) -> None:
+    """The checks every camera solver makes on its inputs (ValueError naming the bad one)."""
+    if isinstance(observations, (str, bytes)) or not isinstance(observations, Sequence):
+        raise ValueError("observations must be a sequence of LedObservation")
+    for k, obs in enumerate(observations):
+        validate_observation(obs, f"observations[{k}]")
+    validate_camera(camera, "camera")
+    validate_imu(imu, "imu")

@@ -20,9 +20,7 @@ import numpy as np
 from app.algorithms.camera.intrinsics import (
     CameraIntrinsics,
     ImuAttitude,
-    validate_camera,
-    validate_imu,
-    validate_observation,
+    validate_solver_inputs,
 )
 from app.algorithms.camera.results import LedObservation, PoseEstimate
 from app.algorithms.camera.solve_dual import solve_dual, solve_dual_legacy
@@ -84,12 +82,7 @@ def solve_camera_fix(
         return solve_pose(observations, camera, imu, **pose_options)
     if pose_options:
         raise ValueError(f"pose_options {sorted(pose_options)} only apply to method='pose'")
-    if isinstance(observations, (str, bytes)) or not isinstance(observations, Sequence):
-        raise ValueError("observations must be a sequence of LedObservation")
-    for k, obs in enumerate(observations):
-        validate_observation(obs, f"observations[{k}]")
-    validate_camera(camera, "camera")
-    validate_imu(imu, "imu")
+    validate_solver_inputs(observations, camera, imu)
 
     if len(observations) == 0:
         return PoseEstimate(success=False, method=method, reason="no decoded LED in the frame")

@@ -55,9 +55,7 @@ from app.algorithms import geometry
 from app.algorithms.camera.intrinsics import (
     CameraIntrinsics,
     ImuAttitude,
-    validate_camera,
-    validate_imu,
-    validate_observation,
+    validate_solver_inputs,
 )
 from app.algorithms.camera.results import LedObservation, PoseEstimate
 
@@ -506,12 +504,7 @@ def solve_pose(
     ValueError
         On malformed input (wrong types or shapes, NaN/inf, non-positive sigmas or diameters).
     """
-    if isinstance(observations, (str, bytes)) or not isinstance(observations, Sequence):
-        raise ValueError("observations must be a sequence of LedObservation")
-    for k, obs in enumerate(observations):
-        validate_observation(obs, f"observations[{k}]")
-    validate_camera(camera, "camera")
-    validate_imu(imu, "imu")
+    validate_solver_inputs(observations, camera, imu)
     if diameter_model not in DIAMETER_MODELS:
         raise ValueError(f"diameter_model must be one of {DIAMETER_MODELS}, got {diameter_model!r}")
     _check_settings(

@@ -64,6 +64,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from app.algorithms.photodiode.bounds import search_bounds
 from app.algorithms.photodiode.channel import LedEmitter, Receiver, led_arrays
 from app.algorithms.photodiode.results import RssSolverResult
 from app.algorithms.photodiode.solve_trilateration import validate_powers
@@ -272,17 +273,11 @@ def solve_immune(
         raise ValueError("rng must be a numpy.random.Generator")
     arr_all = led_arrays(leds, receiver)
     p_all = validate_powers(powers, arr_all.count)
-    size = np.asarray(room_size_m, dtype=float)
-    if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size <= 0.0):
-        raise ValueError("room_size_m must be three finite numbers > 0")
-    lo, hi = np.zeros(3), size.copy()
-    if z_range_m is not None:
-        z_lo, z_hi = (float(v) for v in z_range_m)
-        if not (math.isfinite(z_lo) and math.isfinite(z_hi) and z_lo < z_hi):
-            raise ValueError("z_range_m must be a finite (low, high) with low < high")
-        lo[2], hi[2] = max(0.0, z_lo), min(size[2], z_hi)
-        if lo[2] >= hi[2]:
-            raise ValueError("z_range_m does not overlap the room")
+    if room_size_m is None:
+        raise ValueError("room_size_m is required: it is the immune algorithm's search box (eq. 13)")
+    lo, hi = search_bounds(room_size_m, z_range_m)
+    if lo[2] >= hi[2]:
+        raise ValueError("z_range_m does not overlap the room")
     set_aside = {int(i): "no signal (power ≤ 0)" for i in np.flatnonzero(p_all <= 0.0)}
     use = np.flatnonzero(p_all > 0.0)
     if use.size < 3:

@@ -53,6 +53,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 from scipy.stats import chi2
 
+from app.algorithms.photodiode.bounds import search_bounds
 from app.algorithms.photodiode.channel import (
     LedArrays,
     LedEmitter,
@@ -353,19 +354,7 @@ def solve_lsq(
         raise ValueError("height_m must be finite")
     normal = receiver_normals(1, receiver_normal, R_world_device)[0]
     k = 2 if height_m is not None else 3
-    lo = np.full(3, -np.inf)
-    hi = np.full(3, np.inf)
-    lo[2] = 0.0  # venue floor z = 0
-    if room_size_m is not None:
-        size = np.asarray(room_size_m, dtype=float)
-        if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size <= 0.0):
-            raise ValueError("room_size_m must be three finite numbers > 0")
-        lo, hi = np.zeros(3), size.copy()
-    if z_range_m is not None:
-        z_lo, z_hi = (float(v) for v in z_range_m)
-        if not (math.isfinite(z_lo) and math.isfinite(z_hi) and z_lo < z_hi):
-            raise ValueError("z_range_m must be a finite (low, high) with low < high")
-        lo[2], hi[2] = max(lo[2], z_lo), min(hi[2], z_hi)
+    lo, hi = search_bounds(room_size_m, z_range_m)
 
     set_aside = {int(i): "no signal (power ≤ 0)" for i in np.flatnonzero(y_all <= 0.0)}
     use = np.flatnonzero(y_all > 0.0)

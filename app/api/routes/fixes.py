@@ -50,16 +50,7 @@ def camera_fix(
 
 
 def _to_params(request: CameraFixRequest) -> camera_fixes.CameraFixParams:
-    camera = None
-    if request.camera is not None:
-        c = request.camera
-        camera = camera_fixes.CameraSpec(
-            width_px=c.width_px, height_px=c.height_px, fx_px=c.fx_px, fy_px=c.fy_px, cx_px=c.cx_px,
-            cy_px=c.cy_px, distortion=tuple(c.distortion), row_time_s=c.row_time_us * 1e-6,
-            exposure_s=None if c.exposure_us is None else c.exposure_us * 1e-6,
-            R_device_cam=tuple(tuple(row) for row in c.R_device_cam), mirrored=c.mirrored,
-            readout_axis=c.readout_axis,
-        )  # fmt: skip
+    camera = None if request.camera is None else camera_fixes.camera_spec_from(request.camera)
     imu = None
     if request.imu is not None:
         imu = camera_fixes.ImuReading(
@@ -80,13 +71,7 @@ def _to_params(request: CameraFixRequest) -> camera_fixes.CameraFixParams:
     description="Too few usable LEDs or an ambiguous geometry is a 200 with `position: null` and the reason.",
 )
 def pd_fix(venue_id: DbId, body: PdFixRequest, session: SessionDep, _key: DeviceKey) -> FixRead:
-    readings = [
-        pd_fixes.PowerReading(
-            led_id=m.led_id, beacon=None if m.beacon is None else (m.beacon.scheme, m.beacon.value),
-            power=m.power, sigma=m.sigma,
-        )  # fmt: skip
-        for m in body.measurements or []
-    ]
+    readings = [m.to_reading() for m in body.measurements or []]
     stream = None
     if body.samples is not None:
         s = body.samples

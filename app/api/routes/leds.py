@@ -155,10 +155,7 @@ def calibrate_leds(
     survey = [
         pd_fixes.SurveyPoint(
             position_m=(p.x_m, p.y_m, p.z_m),
-            readings=[
-                pd_fixes.PowerReading(m.led_id, None if m.beacon is None else (m.beacon.scheme, m.beacon.value), m.power)
-                for m in p.measurements
-            ],
+            readings=[m.to_reading() for m in p.measurements],
         )
         for p in body.survey
     ]

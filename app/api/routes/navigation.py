@@ -5,6 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Response
 
 from app.api.deps import DbId, AdminKey, IfMatchDep, SessionDep, ViewerKey, map_etag
+from app.api.schemas.leds import beacon_key
 from app.api.schemas.navigation import PathGraphPut, PathGraphRead, RouteRead, RouteRequest, RouteStep
 from app.services import navigation
 
@@ -66,7 +67,7 @@ def plan_route(venue_id: DbId, body: RouteRequest, session: SessionDep, _key: Vi
         start = (body.from_fix.position["x_m"], body.from_fix.position["y_m"])
     target = navigation.RouteTarget(
         led_id=body.to.led_id,
-        beacon=None if body.to.beacon is None else (body.to.beacon.scheme, body.to.beacon.value),
+        beacon=beacon_key(body.to.beacon),
         node=body.to.node,
         point=None if body.to.point is None else (body.to.point.x_m, body.to.point.y_m),
     )

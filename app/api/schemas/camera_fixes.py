@@ -5,38 +5,14 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Literal
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, model_validator
 
-from app.api.schemas.cameras import REAR_CAMERA_R_DEVICE_CAM, check_distortion
-from app.api.schemas.common import InputModel, RotationMatrix
+from app.api.schemas.cameras import CameraFields
+from app.api.schemas.common import InputModel
 
 
-class InlineCamera(InputModel):
-    """A camera described in the request instead of by a stored profile."""
-
-    width_px: int = Field(ge=8, le=20_000)
-    height_px: int = Field(ge=8, le=20_000)
-    fx_px: float = Field(gt=0, le=1e6)
-    fy_px: float = Field(gt=0, le=1e6)
-    cx_px: float
-    cy_px: float
-    distortion: list[float] = Field(default_factory=list, max_length=14)
-    row_time_us: float = Field(gt=0, le=1000)
-    exposure_us: float | None = Field(None, gt=0, le=1e6)
-    readout_axis: Literal["rows", "columns"] = "rows"
-    R_device_cam: RotationMatrix = Field(default_factory=lambda: [row[:] for row in REAR_CAMERA_R_DEVICE_CAM])
-    mirrored: bool = False
-
-    @field_validator("distortion")
-    @classmethod
-    def _distortion_ok(cls, value: list[float]) -> list[float]:
-        return check_distortion(value)
-
-    @model_validator(mode="after")
-    def _principal_point_inside(self) -> InlineCamera:
-        if not (0 <= self.cx_px <= self.width_px and 0 <= self.cy_px <= self.height_px):
-            raise ValueError("the principal point (cx_px, cy_px) must lie inside the image")
-        return self
+class InlineCamera(CameraFields):
+    """A camera described in the request instead of by a stored profile (same fields and checks)."""
 
 
 class ImuReadingIn(InputModel):

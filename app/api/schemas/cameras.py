@@ -21,8 +21,9 @@ def check_distortion(coefficients: list[float]) -> list[float]:
     return coefficients
 
 
-class CameraProfileCreate(InputModel):
-    name: str = Field(min_length=1, max_length=200)
+class CameraFields(InputModel):
+    """Intrinsics and rolling-shutter timing of a camera: a stored profile, or one sent inline with a frame."""
+
     width_px: int = Field(ge=8, le=20_000)
     height_px: int = Field(ge=8, le=20_000)
     fx_px: float = Field(gt=0, le=1e6)
@@ -47,10 +48,14 @@ class CameraProfileCreate(InputModel):
         return check_distortion(value)
 
     @model_validator(mode="after")
-    def _principal_point_inside(self) -> CameraProfileCreate:
+    def _principal_point_inside(self) -> CameraFields:
         if not (0 <= self.cx_px <= self.width_px and 0 <= self.cy_px <= self.height_px):
             raise ValueError("the principal point (cx_px, cy_px) must lie inside the image")
         return self
+
+
+class CameraProfileCreate(CameraFields):
+    name: str = Field(min_length=1, max_length=200)
 
 
 class CameraProfileUpdate(UpdateModel):

@@ -22,6 +22,11 @@ class Beacon(InputModel):
         return self
 
 
+def beacon_key(beacon: Beacon | None) -> tuple[str, int] | None:
+    """The (scheme, value) pair the services look beacons up by."""
+    return None if beacon is None else (beacon.scheme, beacon.value)
+
+
 class _LedFields(InputModel):
     label: str = Field("", max_length=100, description="Free name, e.g. 'LED 5'.")
     x_m: float = Field(description="Venue-frame x of the lampshade centre (m).")

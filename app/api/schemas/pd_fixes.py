@@ -8,7 +8,8 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from app.api.schemas.common import InputModel
-from app.api.schemas.leds import Beacon
+from app.api.schemas.leds import Beacon, beacon_key
+from app.services.pd_fixes import PowerReading
 
 
 class PowerMeasurement(InputModel):
@@ -24,6 +25,9 @@ class PowerMeasurement(InputModel):
         if (self.led_id is None) == (self.beacon is None):
             raise ValueError("name the LED by led_id or by beacon (exactly one)")
         return self
+
+    def to_reading(self) -> PowerReading:
+        return PowerReading(led_id=self.led_id, beacon=beacon_key(self.beacon), power=self.power, sigma=self.sigma)
 
 
 class SampleStreamIn(InputModel):
