@@ -7,7 +7,7 @@ map version through :func:`app.services.venues.claim_map_version`.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from typing import Any
 
 from sqlalchemy import delete, select
@@ -65,7 +65,7 @@ def update_led(
     if all(getattr(led, column) == value for column, value in merged.items()):
         return led  # nothing changes: keep the map version (and everyone's ETag)
     others = list(session.scalars(select(Led).where(Led.venue_id == venue_id, Led.id != led_id)))
-    _check_map(session, venue, [merged], existing=others)
+    _check_map(session, venue, [merged], existing=others, rewriting={led_id})
     claim_map_version(session, venue, if_match, required=False)
     for column, value in merged.items():
         setattr(led, column, value)
@@ -88,7 +88,8 @@ def replace_led_map(
     """Replace all LEDs of a venue in one transaction; nothing changes if any LED is rejected."""
     venue = get_venue(session, venue_id)
     rows = [_to_columns(venue, fields) for fields in leds]
-    _check_map(session, venue, rows, existing=[])
+    current_ids = set(session.scalars(select(Led.id).where(Led.venue_id == venue_id)))
+    _check_map(session, venue, rows, existing=[], rewriting=current_ids)
     claim_map_version(session, venue, if_match, required=True)
     session.execute(delete(Led).where(Led.venue_id == venue_id))
     session.add_all([Led(venue_id=venue_id, **row) for row in rows])
@@ -135,9 +136,18 @@ def _describe(row: Mapping[str, Any], index: int | None) -> str:
 
 
 def _check_map(
-    session: Session, venue: Venue, rows: Sequence[Mapping[str, Any]], *, existing: Sequence[Led]
+    session: Session,
+    venue: Venue,
+    rows: Sequence[Mapping[str, Any]],
+    *,
+    existing: Sequence[Led],
+    rewriting: Collection[int] = (),
 ) -> None:
-    """Reject rows outside the venue (422), unknown controllers (422) and duplicates (409)."""
+    """Reject rows outside the venue (422), unknown controllers (422) and duplicates (409).
+
+    ``existing``: the venue's LEDs that stay as they are. ``rewriting``: ids of the stored LEDs that
+    ``rows`` replace (the LED being patched, or the whole map), whose current values must not count.
+    """
     many = len(rows) > 1
     errors: list[dict[str, Any]] = []
     for i, row in enumerate(rows):
@@ -174,7 +184,7 @@ def _check_map(
     # a channel is unique per controller across venues too
     channel_rows = [r for r in rows if r.get("controller_id") is not None and r.get("channel") is not None]
     if channel_rows:
-        excluded = {led.id for led in existing} | _ids_being_replaced(session, venue, existing)
+        excluded = {led.id for led in existing} | set(rewriting)
         query = select(Led).where(Led.controller_id.in_({r["controller_id"] for r in channel_rows}))
         for led in session.scalars(query):
             if led.id not in excluded and led.channel is not None:
@@ -202,13 +212,6 @@ def _check_map(
                     index=i,
                 )
             seen_channels[key] = _describe(row, i)
-
-
-def _ids_being_replaced(session: Session, venue: Venue, existing: Sequence[Led]) -> set[int]:
-    """For a whole-map replacement (existing == []), the venue's current LEDs are about to go."""
-    if existing:
-        return set()
-    return set(session.scalars(select(Led.id).where(Led.venue_id == venue.id)))
 
 
 def _commit(session: Session) -> None:

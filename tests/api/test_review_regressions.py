@@ -123,3 +123,13 @@ def test_weak_etags_never_satisfy_if_match(client: TestClient, keys: Keys, venue
     assert_problem(client.put(f"/v1/venues/{venue['id']}/leds", json=[led(1, 1, 1)], headers={**keys.admin, "If-Match": weak}), 412)
     cached = client.get(f"/v1/venues/{venue['id']}/leds", headers={**keys.viewer, "If-None-Match": "*"})
     assert cached.status_code == 304
+
+
+def test_patching_a_wired_led_does_not_conflict_with_itself(client: TestClient, keys: Keys, venue: dict) -> None:
+    controller = client.post("/v1/controllers", json={"name": "c", "address": "loop://"}, headers=keys.admin).json()
+    wired = client.post(
+        f"/v1/venues/{venue['id']}/leds", json=led(2, 2, 20, controller_id=controller["id"], channel=3), headers=keys.admin
+    ).json()
+    renamed = client.patch(f"/v1/venues/{venue['id']}/leds/{wired['id']}", json={"label": "door"}, headers=keys.admin)
+    assert renamed.status_code == 200, renamed.text
+    assert renamed.json()["label"] == "door" and renamed.json()["channel"] == 3
