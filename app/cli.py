@@ -10,7 +10,9 @@ import typer
 
 from app.config import Settings
 
-app = typer.Typer(help="Indoor visible-light positioning service.", no_args_is_help=True, add_completion=False)
+app = typer.Typer(
+    help="Indoor visible-light positioning service.", no_args_is_help=True, add_completion=False
+)
 db_app = typer.Typer(help="Database migrations (Alembic).", no_args_is_help=True)
 keys_app = typer.Typer(help="API keys.", no_args_is_help=True)
 bench_app = typer.Typer(help="Benchmarks: print a table and write JSON.", no_args_is_help=True)
@@ -56,7 +58,9 @@ def serve(
     if demo:
         _load_demo(engine, settings)
     engine.dispose()
-    typer.echo(f"serving on http://{settings.host}:{settings.port}  (docs: /docs, database: {engine.dialect.name})")
+    typer.echo(
+        f"serving on http://{settings.host}:{settings.port}  (docs: /docs, database: {engine.dialect.name})"
+    )
     run(settings)
 
 
@@ -146,7 +150,10 @@ def keys_list(database_url: DatabaseOption = None) -> None:
 
 
 @keys_app.command("revoke")
-def keys_revoke(key: Annotated[str, typer.Argument(help="Key id or its shown prefix.")], database_url: DatabaseOption = None) -> None:
+def keys_revoke(
+    key: Annotated[str, typer.Argument(help="Key id or its shown prefix.")],
+    database_url: DatabaseOption = None,
+) -> None:
     """Revoke a key by id or prefix; requests with it get 401 from then on."""
     from app.errors import VlpError
     from app.persistence.session import make_session_factory, session_scope
@@ -164,7 +171,9 @@ def keys_revoke(key: Annotated[str, typer.Argument(help="Key id or its shown pre
 
 @app.command("openapi")
 def openapi_command(
-    output: Annotated[Path, typer.Option("--output", "-o", help="Where to write the spec.")] = DEFAULT_OPENAPI_PATH,
+    output: Annotated[
+        Path, typer.Option("--output", "-o", help="Where to write the spec.")
+    ] = DEFAULT_OPENAPI_PATH,
 ) -> None:
     """Write the OpenAPI document (the committed openapi/openapi.json is checked against it by a test)."""
     from app.main import create_app
@@ -194,7 +203,11 @@ def bench_camera(
             config = camera.BenchConfig(**{**config.__dict__, "http": False})
     else:
         config = camera.BenchConfig(
-            frames_per_distance=frames_per_distance, poses=poses, timing_frames=timing_frames, seed=seed, http=http
+            frames_per_distance=frames_per_distance,
+            poses=poses,
+            timing_frames=timing_frames,
+            seed=seed,
+            http=http,
         )
     camera.run(config, out)
 
@@ -214,7 +227,9 @@ def bench_navigation(
 @bench_app.command("pd")
 def bench_pd(
     smoke: Annotated[bool, typer.Option("--smoke", help="A tiny run (CI smoke test).")] = False,
-    snr_db: Annotated[list[float] | None, typer.Option("--snr-db", help="Electrical SNR per LED (repeatable).")] = None,
+    snr_db: Annotated[
+        list[float] | None, typer.Option("--snr-db", help="Electrical SNR per LED (repeatable).")
+    ] = None,
     out: Annotated[Path, typer.Option(help="JSON output file.")] = Path("bench-results/pd.json"),
 ) -> None:
     """Photodiode: Paper C's 200-point experiment, immune vs lsq vs trilateration, with the CRLB."""

@@ -68,9 +68,9 @@ class Settings(BaseSettings):
     @field_validator("database_url")
     @classmethod
     def _known_driver(cls, url: str) -> str:
-        if not (url.startswith("sqlite") or url.startswith("postgresql")):
+        if not (url.startswith(("sqlite", "postgresql"))):
             raise ValueError("database_url must be a sqlite:// or postgresql+psycopg:// URL")
-        if url.startswith("postgresql://") or url.startswith("postgres://"):
+        if url.startswith(("postgresql://", "postgres://")):
             # psycopg (v3) is the driver we ship; spell it out so SQLAlchemy does not look for psycopg2.
             url = "postgresql+psycopg://" + url.split("://", 1)[1]
         return url

@@ -19,8 +19,8 @@ from sqlalchemy.exc import OperationalError, ProgrammingError
 from app import __version__
 from app.api.middleware import BodySizeLimitMiddleware, RequestContextMiddleware
 from app.api.problems import install_problem_handlers
-from app.api.routes import health
 from app.api.router import build_api_router
+from app.api.routes import health
 from app.config import Settings, get_settings
 from app.observability import configure_logging
 from app.persistence.session import make_engine, make_session_factory, session_scope
@@ -90,7 +90,9 @@ def _bootstrap_admin(app: FastAPI, key: str) -> None:
             if ensure_bootstrap_admin(session, key):
                 logger.warning("stored VLP_BOOTSTRAP_ADMIN_KEY as the first admin key; unset it once used")
     except (OperationalError, ProgrammingError):
-        logger.error("cannot store the bootstrap admin key: the database is not migrated (run `vlp db upgrade`)")
+        logger.error(
+            "cannot store the bootstrap admin key: the database is not migrated (run `vlp db upgrade`)"
+        )
 
 
 def _openapi(app: FastAPI) -> dict[str, Any]:
@@ -117,4 +119,6 @@ def run(settings: Settings) -> None:
 
     configure_logging(settings.log_level, json_lines=settings.log_json)
     # our RequestContextMiddleware writes the access log (with request ids), so uvicorn's is off
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_config=None, access_log=False)
+    uvicorn.run(
+        create_app(settings), host=settings.host, port=settings.port, log_config=None, access_log=False
+    )

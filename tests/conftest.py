@@ -43,7 +43,9 @@ def _postgres_schema_url(base_url: str, schema: str) -> str:
 
 
 @pytest.fixture(scope="session", params=BACKENDS)
-def database_template(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Database]:
+def database_template(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Database]:
     """Migrated once per session: a template SQLite file, or a PostgreSQL schema."""
     if request.param == "sqlite":
         path = tmp_path_factory.mktemp("db") / "template.sqlite3"

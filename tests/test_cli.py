@@ -19,7 +19,9 @@ def test_demo_keys_and_db_commands(tmp_path: Path) -> None:
     assert "created demo venue: Paper A room" in demo.output
     assert re.search(r"viewer\s+vlp_", demo.output)
 
-    created = runner.invoke(app, ["keys", "create", "--name", "robot 7", "--role", "device", "--database-url", url])
+    created = runner.invoke(
+        app, ["keys", "create", "--name", "robot 7", "--role", "device", "--database-url", url]
+    )
     assert created.exit_code == 0, created.output
     key = created.output.strip().splitlines()[-1]
     assert key.startswith("vlp_")

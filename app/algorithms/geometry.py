@@ -76,14 +76,14 @@ def angle_diff_deg(a_deg: float, b_deg: float) -> float:
     return d
 
 
-def R_world_device_from_attitude(heading_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> FloatArray:
+def R_world_device_from_attitude(
+    heading_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0
+) -> FloatArray:
     """Device-to-venue rotation from heading, pitch and roll (degrees), shape (3, 3).
 
     ``R_world_device = Rz(-ψ) · Rx(θ) · Ry(φ)`` (module docstring: heading clockwise from venue +y).
     """
-    return (
-        rot_z(-math.radians(heading_deg)) @ rot_x(math.radians(pitch_deg)) @ rot_y(math.radians(roll_deg))
-    )
+    return rot_z(-math.radians(heading_deg)) @ rot_x(math.radians(pitch_deg)) @ rot_y(math.radians(roll_deg))
 
 
 def attitude_from_R_world_device(R_world_device: ArrayLike) -> tuple[float, float, float]:
@@ -175,7 +175,9 @@ def project_points(
     dist = np.zeros(0) if distortion is None else np.asarray(distortion, dtype=float)
     if P.shape[0] == 0:
         return np.zeros((0, 2)), depth
-    pixels, _ = cv2.projectPoints(p_cam.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), np.asarray(K, float), dist)
+    pixels, _ = cv2.projectPoints(
+        p_cam.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), np.asarray(K, float), dist
+    )
     return pixels.reshape(-1, 2), depth
 
 

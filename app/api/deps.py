@@ -37,7 +37,9 @@ MAX_DB_ID = 2**63 - 1
 DbId = Annotated[int, Path(ge=1, le=MAX_DB_ID, description="Resource id.")]
 SessionDep = Annotated[Session, Depends(get_session)]
 
-_api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, description="API key (admin, device or viewer).")
+_api_key_header = APIKeyHeader(
+    name="X-API-Key", auto_error=False, description="API key (admin, device or viewer)."
+)
 _bearer = HTTPBearer(auto_error=False, description="The same API key as a bearer token.")
 
 
@@ -55,7 +57,9 @@ def require_role(role: str) -> Callable[..., ApiKey | None]:
             return None
         key = header_key or (bearer.credentials if bearer else None)
         if not key:
-            raise Unauthenticated("send an API key in the X-API-Key header (or as Authorization: Bearer <key>)")
+            raise Unauthenticated(
+                "send an API key in the X-API-Key header (or as Authorization: Bearer <key>)"
+            )
         row = api_keys.authenticate(session, key)
         if row is None:
             raise Unauthenticated("the API key is unknown or has been revoked")
@@ -75,7 +79,9 @@ AdminKey = Annotated[ApiKey | None, Depends(require_role("admin"))]
 _ETAG_PATTERN = re.compile(r'^(W/)?"(\d+)"$')
 
 
-def parse_if_match(if_match: Annotated[str | None, Header(description='ETag of the LED map, e.g. "7"')] = None) -> IfMatch:
+def parse_if_match(
+    if_match: Annotated[str | None, Header(description='ETag of the LED map, e.g. "7"')] = None,
+) -> IfMatch:
     """Parse If-Match into None (absent), "*" or the set of map versions it names."""
     if if_match is None:
         return None

@@ -46,9 +46,7 @@ class RequestContextMiddleware:
             await self.app(scope, receive, send_with_id)
         except Exception:
             # a bug: log it with the request id, answer a 500 problem that carries the id too
-            error_logger.error(
-                "unhandled error on %s %s", scope.get("method"), scope.get("path"), exc_info=True
-            )
+            error_logger.exception("unhandled error on %s %s", scope.get("method"), scope.get("path"))
             if scope["type"] != "http" or status_holder["status"]:
                 raise  # the response already started: nothing sane to send
             status_holder["status"] = 500
@@ -95,7 +93,11 @@ class BodySizeLimitMiddleware:
             return
         content_type = (_header(scope, b"content-type") or "").lower()
         uploads_frames = str(scope.get("path", "")).endswith(UPLOAD_PATH_SUFFIXES)
-        limit = self.max_upload_bytes if uploads_frames and content_type.startswith("multipart/") else self.max_body_bytes
+        limit = (
+            self.max_upload_bytes
+            if uploads_frames and content_type.startswith("multipart/")
+            else self.max_body_bytes
+        )
         declared = _header(scope, b"content-length")
         if declared is not None:
             try:

@@ -18,6 +18,7 @@ c. **Time per frame** — detect + decode + solve (and image decoding for JPEG) 
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 import time
@@ -43,7 +44,14 @@ from app.services.camera_fixes import (
     solve_candidates,
 )
 from app.services.frames import decode_frame
-from app.simulation.camera import CameraModel, SimLed, SimOptions, hd_camera, paper_a_front_camera, simulate_frame
+from app.simulation.camera import (
+    CameraModel,
+    SimLed,
+    SimOptions,
+    hd_camera,
+    paper_a_front_camera,
+    simulate_frame,
+)
 from app.simulation.scenes import Scene, paper_a_room
 
 DECODERS = ("robust", "fwr", "classic")
@@ -79,7 +87,9 @@ def scene_leds(scene: Scene) -> tuple[list[SimLed], list[MapLed]]:
                 beacon_scheme=led.beacon_scheme, beacon_value=led.beacon_value,
             )
         )  # fmt: skip
-        mapped.append(MapLed(led_id, led.beacon_scheme, led.beacon_value, led.x_m, led.y_m, led.z_m, led.diameter_m))
+        mapped.append(
+            MapLed(led_id, led.beacon_scheme, led.beacon_value, led.x_m, led.y_m, led.z_m, led.diameter_m)
+        )
     return sim, mapped
 
 
@@ -92,7 +102,10 @@ def intrinsics_of(camera: CameraModel) -> CameraIntrinsics:
 
 def front_camera_rotation(heading_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
     """R_world_cam of a phone's front camera for a device attitude (Paper A: phone face up, camera to the ceiling)."""
-    return geometry.R_world_device_from_attitude(heading_deg, pitch_deg, roll_deg) @ geometry.R_DEVICE_FRONT_CAMERA
+    return (
+        geometry.R_world_device_from_attitude(heading_deg, pitch_deg, roll_deg)
+        @ geometry.R_DEVICE_FRONT_CAMERA
+    )
 
 
 def _random_tilt(rng: np.random.Generator, max_tilt_deg: float) -> tuple[float, float]:
@@ -146,7 +159,11 @@ def bench_decode_rate(config: BenchConfig, rng: np.random.Generator) -> dict[str
             detected += 1
             for decoder in DECODERS:
                 reading = decode_blob(
-                    blob, decoder, row_time_s=camera.row_time_s, exposure_s=camera.exposure_s, codebook=codebook
+                    blob,
+                    decoder,
+                    row_time_s=camera.row_time_s,
+                    exposure_s=camera.exposure_s,
+                    codebook=codebook,
                 )
                 if reading.value is None:
                     continue
@@ -185,7 +202,9 @@ def bench_positioning(config: BenchConfig, rng: np.random.Generator) -> dict[str
     records: list[dict[str, Any]] = []
     no_led_in_view = 0
     for _ in range(config.poses):
-        position = np.array([rng.uniform(0.3, 2.9), rng.uniform(0.3, 2.7), scene.size_z_m - rng.uniform(0.5, 2.0)])
+        position = np.array(
+            [rng.uniform(0.3, 2.9), rng.uniform(0.3, 2.7), scene.size_z_m - rng.uniform(0.5, 2.0)]
+        )
         heading = rng.uniform(0, 360)
         pitch, roll = _random_tilt(rng, 10.0)
         R_world_cam = front_camera_rotation(heading, pitch, roll)
@@ -206,7 +225,10 @@ def bench_positioning(config: BenchConfig, rng: np.random.Generator) -> dict[str
             estimate = solve_candidates(len(blobs), candidates, intrinsics, imu, solver)  # type: ignore[arg-type]
             if estimate.success and estimate.position_world_m is not None:
                 error = np.asarray(estimate.position_world_m) - position
-                record[solver] = {"xy": float(np.hypot(error[0], error[1])), "xyz": float(np.linalg.norm(error))}
+                record[solver] = {
+                    "xy": float(np.hypot(error[0], error[1])),
+                    "xyz": float(np.linalg.norm(error)),
+                }
             else:
                 record[solver] = None
         records.append(record)
@@ -245,12 +267,14 @@ def bench_timing(config: BenchConfig, rng: np.random.Generator) -> dict[str, Any
         intrinsics = intrinsics_of(camera)
         frames = []
         for _ in range(config.timing_frames):
-            position = np.array([rng.uniform(1.0, 2.0), rng.uniform(1.0, 2.0), scene.size_z_m - rng.uniform(1.2, 1.8)])
+            position = np.array(
+                [rng.uniform(1.0, 2.0), rng.uniform(1.0, 2.0), scene.size_z_m - rng.uniform(1.2, 1.8)]
+            )
             heading = rng.uniform(0, 360)
             pitch, roll = _random_tilt(rng, 5.0)
             R_world_cam = front_camera_rotation(heading, pitch, roll)
             frame = simulate_frame(camera, sim_leds, R_world_cam, position, options=SimOptions(), rng=rng)
-            ok, jpeg = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, 90])
+            _ok, jpeg = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, 90])
             frames.append((frame.image, jpeg.tobytes(), _noisy_imu(rng, heading, pitch, roll)))
         for decoder in DECODERS:
             for encoding in ("raw", "jpeg"):
@@ -322,14 +346,16 @@ def bench_http(config: BenchConfig, rng: np.random.Generator, workdir: Path) -> 
     sim_leds, _ = scene_leds(scene)
     bodies = []
     for _ in range(max(4, config.http_requests_per_client)):
-        position = np.array([rng.uniform(1.0, 2.0), rng.uniform(1.0, 2.0), scene.size_z_m - rng.uniform(1.2, 1.8)])
+        position = np.array(
+            [rng.uniform(1.0, 2.0), rng.uniform(1.0, 2.0), scene.size_z_m - rng.uniform(1.2, 1.8)]
+        )
         heading = rng.uniform(0, 360)
         R_world_cam = front_camera_rotation(heading, 0.0, 0.0)
         frame = simulate_frame(camera, sim_leds, R_world_cam, position, options=SimOptions(), rng=rng)
         _, jpeg = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, 90])
         compass = geometry.wrap_deg(heading + scene.y_axis_azimuth_deg)
-        params = ('{"camera_profile_id": %d, "imu": {"heading_deg": %.3f, "pitch_deg": 0, "roll_deg": 0}}'
-                  % (profile_id, compass))  # fmt: skip
+        imu = {"heading_deg": round(compass, 3), "pitch_deg": 0, "roll_deg": 0}
+        params = json.dumps({"camera_profile_id": profile_id, "imu": imu})
         bodies.append(_multipart(jpeg.tobytes(), params))
 
     url = f"http://127.0.0.1:{port}/v1/venues/{venue_id}/fixes/camera"
@@ -350,7 +376,9 @@ def bench_http(config: BenchConfig, rng: np.random.Generator, workdir: Path) -> 
             fixes = 0
             lock = threading.Lock()
 
-            def worker(worker_index: int) -> None:
+            def worker(
+                worker_index: int, lock: threading.Lock = lock, latencies: list[float] = latencies
+            ) -> None:
                 nonlocal fixes
                 for i in range(config.http_requests_per_client):
                     ms, has_fix = post(bodies[(worker_index + i) % len(bodies)])
@@ -380,9 +408,11 @@ def bench_http(config: BenchConfig, rng: np.random.Generator, workdir: Path) -> 
 def _multipart(frame: bytes, params: str) -> tuple[bytes, str]:
     boundary = uuid.uuid4().hex
     parts = [
-        f"--{boundary}\r\nContent-Disposition: form-data; name=\"params\"\r\n\r\n{params}\r\n".encode(),
-        f"--{boundary}\r\nContent-Disposition: form-data; name=\"frame\"; filename=\"frame.jpg\"\r\n"
-        "Content-Type: image/jpeg\r\n\r\n".encode() + frame + b"\r\n",
+        f'--{boundary}\r\nContent-Disposition: form-data; name="params"\r\n\r\n{params}\r\n'.encode(),
+        f'--{boundary}\r\nContent-Disposition: form-data; name="frame"; filename="frame.jpg"\r\n'
+        "Content-Type: image/jpeg\r\n\r\n".encode()
+        + frame
+        + b"\r\n",
         f"--{boundary}--\r\n".encode(),
     ]
     return b"".join(parts), f"multipart/form-data; boundary={boundary}"
@@ -440,7 +470,11 @@ def render_positioning(section: dict[str, Any]) -> str:
 def render_timing(section: dict[str, Any]) -> str:
     rows = [[r["resolution"], r["decoder"], r["input"], fmt(r["ms"]["median"]), fmt(r["ms"]["p95"])]
             for r in section["rows"]]  # fmt: skip
-    return table("c. Detect + decode + solve (pose) per frame, one core, ms", ["resolution", "decoder", "input", "median", "p95"], rows)
+    return table(
+        "c. Detect + decode + solve (pose) per frame, one core, ms",
+        ["resolution", "decoder", "input", "median", "p95"],
+        rows,
+    )
 
 
 def render_http(section: dict[str, Any]) -> str:

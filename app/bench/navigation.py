@@ -20,7 +20,9 @@ from app.simulation.scenes import PAPER_A_GRID_X_M, PAPER_A_GRID_Y_M, paper_a_ro
 
 
 def corridor_graph(rows: int = 20, cols: int = 50, spacing_m: float = 1.0) -> PathGraph:
-    nodes = {f"n{r}_{c}": (c * spacing_m + 0.5, r * spacing_m + 0.5) for r in range(rows) for c in range(cols)}
+    nodes = {
+        f"n{r}_{c}": (c * spacing_m + 0.5, r * spacing_m + 0.5) for r in range(rows) for c in range(cols)
+    }
     edges = [Edge(f"n{r}_{c}", f"n{r}_{c + 1}") for r in range(rows) for c in range(cols - 1)]
     edges += [Edge(f"n{r}_{c}", f"n{r + 1}_{c}") for r in range(rows - 1) for c in range(cols)]
     return PathGraph(nodes=nodes, edges=edges)

@@ -49,7 +49,12 @@ def run(config: PdBenchConfig, out: Path) -> dict[str, Any]:
     leds = list(paper_c_leds())
     receiver = paper_c_receiver()
     grid = paper_c_test_grid().reshape(8, 25, 3)[: config.heights, : config.points_per_height].reshape(-1, 3)
-    result: dict[str, Any] = {"benchmark": "pd", "config": config.__dict__, "machine": machine_facts(), "snr": []}
+    result: dict[str, Any] = {
+        "benchmark": "pd",
+        "config": config.__dict__,
+        "machine": machine_facts(),
+        "snr": [],
+    }
     started = time.perf_counter()
     for snr in config.snrs_db:
         samples = simulate_powers(grid, tuple(leds), receiver, rng, snr_db=snr)
@@ -66,7 +71,11 @@ def run(config: PdBenchConfig, out: Path) -> dict[str, Any]:
                     room_size_m=ROOM_M, z_range_m=Z_PRIOR_M, seed=int(rng.integers(2**31)),
                 )  # fmt: skip
                 ms = (time.perf_counter() - t0) * 1000
-                error = float(np.linalg.norm(fix.position_m - truth)) if fix.success and fix.position_m is not None else None
+                error = (
+                    float(np.linalg.norm(fix.position_m - truth))
+                    if fix.success and fix.position_m is not None
+                    else None
+                )
                 record[solver] = {"error_m": error, "ms": ms, "evaluations": fix.function_evaluations}
             for solver in ("lsq", "trilateration"):
                 t0 = time.perf_counter()
@@ -75,12 +84,18 @@ def run(config: PdBenchConfig, out: Path) -> dict[str, Any]:
                     room_size_m=ROOM_M, z_range_m=Z_PRIOR_M,
                 )  # fmt: skip
                 ms = (time.perf_counter() - t0) * 1000
-                error = float(np.linalg.norm(fix.position_m[:2] - truth[:2])) if fix.success and fix.position_m is not None else None
+                error = (
+                    float(np.linalg.norm(fix.position_m[:2] - truth[:2]))
+                    if fix.success and fix.position_m is not None
+                    else None
+                )
                 record[f"{solver}_known_z"] = {"error_m": error, "ms": ms}
             per_point.append(record)
         result["snr"].append({"snr_db": snr, **_summaries(per_point)})
         print(render_snr(result["snr"][-1]))
-    result["timing"] = bench_timing(grid, leds, receiver, rng, snr_db=config.snrs_db[len(config.snrs_db) // 2])
+    result["timing"] = bench_timing(
+        grid, leds, receiver, rng, snr_db=config.snrs_db[len(config.snrs_db) // 2]
+    )
     print(render_timing(result["timing"]))
     result["elapsed_s"] = time.perf_counter() - started
     write_json(out, result)
@@ -88,7 +103,9 @@ def run(config: PdBenchConfig, out: Path) -> dict[str, Any]:
     return result
 
 
-def bench_timing(grid: np.ndarray, leds: list, receiver: Any, rng: np.random.Generator, *, snr_db: float) -> dict[str, Any]:
+def bench_timing(
+    grid: np.ndarray, leds: list, receiver: Any, rng: np.random.Generator, *, snr_db: float
+) -> dict[str, Any]:
     """Time per fix of each solver on its own: one solver over all points, then the next.
 
     (The accuracy loop above interleaves the solvers per point; lsq timed there, right after each
@@ -115,7 +132,8 @@ def render_timing(section: dict[str, Any]) -> str:
             for r in section["rows"]]  # fmt: skip
     return table(
         f"PD time per fix, each solver timed on its own ({section['points']} points, {section['snr_db']:.0f} dB), ms",
-        ["solver", "median", "p95", "max"], rows,
+        ["solver", "median", "p95", "max"],
+        rows,
     )
 
 
@@ -124,7 +142,11 @@ def _summaries(points: list[dict[str, Any]]) -> dict[str, Any]:
     by_height = []
     for z in heights:
         chosen = [p for p in points if p["z_m"] == z]
-        row: dict[str, Any] = {"z_m": z, "points": len(chosen), "crlb_m": summarize([p["crlb_m"] for p in chosen])}
+        row: dict[str, Any] = {
+            "z_m": z,
+            "points": len(chosen),
+            "crlb_m": summarize([p["crlb_m"] for p in chosen]),
+        }
         for solver in (*SOLVERS, "lsq_known_z", "trilateration_known_z"):
             errors = [p[solver]["error_m"] for p in chosen if p[solver]["error_m"] is not None]
             row[solver] = {"fix_rate": len(errors) / len(chosen), "error_m": summarize(errors)}
@@ -174,4 +196,8 @@ def render_snr(section: dict[str, Any]) -> str:
     crlb_ratio = o["lsq_rms_over_crlb_rms"]
     title = (f"PD error at SNR {section['snr_db']:.0f} dB, cm: mean / 95 % / max (fix rate) — median time per fix: "
              f"{timing}; lsq/immune mean error {fmt(ratio, 1, 3)}; lsq RMS / CRLB RMS {fmt(crlb_ratio, 1, 2)}")  # fmt: skip
-    return table(title, ["height m", "CRLB mean", "immune (Paper C)", "lsq (ours)", "trilateration", "lsq, known z (2-D)"], rows)
+    return table(
+        title,
+        ["height m", "CRLB mean", "immune (Paper C)", "lsq (ours)", "trilateration", "lsq, known z (2-D)"],
+        rows,
+    )

@@ -237,6 +237,9 @@ Venue.led_count = column_property(  # type: ignore[attr-defined]
     deferred=False,
 )
 Controller.led_count = column_property(  # type: ignore[attr-defined]
-    select(func.count(Led.id)).where(Led.controller_id == Controller.id).correlate_except(Led).scalar_subquery(),
+    select(func.count(Led.id))
+    .where(Led.controller_id == Controller.id)
+    .correlate_except(Led)
+    .scalar_subquery(),
     deferred=False,
 )

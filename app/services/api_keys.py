@@ -68,7 +68,9 @@ def revoke_key(session: Session, key_id_or_prefix: str) -> ApiKey:
     if key_id_or_prefix.isdigit() and len(key_id_or_prefix) <= 18:  # ids are 64-bit integers
         row = session.get(ApiKey, int(key_id_or_prefix))
     else:
-        matches = list(session.scalars(select(ApiKey).where(ApiKey.prefix == key_id_or_prefix[:SHOWN_PREFIX_LENGTH])))
+        matches = list(
+            session.scalars(select(ApiKey).where(ApiKey.prefix == key_id_or_prefix[:SHOWN_PREFIX_LENGTH]))
+        )
         row = matches[0] if len(matches) == 1 else None
     if row is None:
         raise NotFound(f"no API key with id or prefix {key_id_or_prefix!r}")
@@ -80,7 +82,9 @@ def revoke_key(session: Session, key_id_or_prefix: str) -> ApiKey:
 
 def ensure_bootstrap_admin(session: Session, key: str) -> bool:
     """Store ``key`` as an admin key if no active admin key exists. Returns True if it was stored."""
-    active_admin = session.scalar(select(ApiKey.id).where(ApiKey.role == "admin", ApiKey.revoked_at.is_(None)))
+    active_admin = session.scalar(
+        select(ApiKey.id).where(ApiKey.role == "admin", ApiKey.revoked_at.is_(None))
+    )
     if active_admin is not None:
         return False
     if session.scalar(select(ApiKey.id).where(ApiKey.key_hash == hash_key(key))) is not None:

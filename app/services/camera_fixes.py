@@ -139,7 +139,10 @@ def locate_from_frame(
 
     start = time.perf_counter()
     frame = decode_frame(
-        frame_bytes, max_pixels=max_pixels, raw_width_px=params.raw_width_px, raw_height_px=params.raw_height_px
+        frame_bytes,
+        max_pixels=max_pixels,
+        raw_width_px=params.raw_width_px,
+        raw_height_px=params.raw_height_px,
     )
     timings["decode_image_ms"] = (time.perf_counter() - start) * 1000.0
     start = time.perf_counter()
@@ -269,7 +272,9 @@ def detect_and_decode(
     *,
     decoder: Decoder = "robust",
     centre: CentreMethod = "plain",
-) -> tuple[list[LedBlob], list[dict[str, Any]], dict[int, tuple[int, LedObservation, float]], dict[str, float]]:
+) -> tuple[
+    list[LedBlob], list[dict[str, Any]], dict[int, tuple[int, LedObservation, float]], dict[str, float]
+]:
     """Detect lamps, decode their beacons and match them to the LED map.
 
     Returns the blobs, one ``ObservedLed``-shaped dict per blob, the matched observations by LED id
@@ -284,7 +289,8 @@ def detect_and_decode(
     by_beacon = {(led.beacon_scheme, led.beacon_value): led for led in leds}
     codebook = list(by_beacon)
     readings = [
-        decode_blob(blob, decoder, row_time_s=row_time_s, exposure_s=exposure_s, codebook=codebook) for blob in blobs
+        decode_blob(blob, decoder, row_time_s=row_time_s, exposure_s=exposure_s, codebook=codebook)
+        for blob in blobs
     ]
     timings["beacon_decode_ms"] = (time.perf_counter() - start) * 1000.0
 
@@ -308,7 +314,9 @@ def detect_and_decode(
         entry["beacon"] = {"scheme": reading.scheme, "value": int(reading.value)}
         led = by_beacon.get((reading.scheme, int(reading.value)))
         if led is None:
-            entry["rejected_reason"] = f"beacon {reading.scheme} {reading.value} is not in this venue's LED map"
+            entry["rejected_reason"] = (
+                f"beacon {reading.scheme} {reading.value} is not in this venue's LED map"
+            )
             continue
         entry["led_id"] = led.id
         if _touches_border(blob, grey.shape):
@@ -323,7 +331,9 @@ def detect_and_decode(
         if previous is not None:  # two lamps read as the same LED: keep the more confident one
             keep_new = reading.confidence > previous[2]
             loser = previous[0] if keep_new else index
-            observed[loser]["rejected_reason"] = f"another lamp decoded as the same LED {led.id} with more confidence"
+            observed[loser]["rejected_reason"] = (
+                f"another lamp decoded as the same LED {led.id} with more confidence"
+            )
             if not keep_new:
                 continue
         candidates[led.id] = (index, observation, reading.confidence)
@@ -343,7 +353,9 @@ def solve_candidates(
     if blob_count == 0:
         return PoseEstimate(success=False, method=solver, reason="no LED found in the frame")
     if not observations:
-        return PoseEstimate(success=False, method=solver, reason="no detected LED decoded to a beacon of this venue")
+        return PoseEstimate(
+            success=False, method=solver, reason="no detected LED decoded to a beacon of this venue"
+        )
     return solve_camera_fix(observations, camera, imu, method=solver)
 
 

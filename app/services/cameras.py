@@ -92,7 +92,9 @@ def update_stereo_rig(session: Session, rig_id: int, changes: Mapping[str, Any])
     if "name" in changes and changes["name"] != rig.name:
         ensure_name_free(session, StereoRig, changes["name"], "stereo rig")
     _cameras_exist(
-        session, changes.get("left_camera_id", rig.left_camera_id), changes.get("right_camera_id", rig.right_camera_id)
+        session,
+        changes.get("left_camera_id", rig.left_camera_id),
+        changes.get("right_camera_id", rig.right_camera_id),
     )
     for key, value in changes.items():
         setattr(rig, key, value)

@@ -86,7 +86,9 @@ def decode_frame(
         if raw_width_px is None or raw_height_px is None:
             raise InvalidInput("a raw frame needs both width_px and height_px")
         if raw_width_px * raw_height_px > max_pixels:
-            raise PayloadTooLarge(f"the frame has {raw_width_px * raw_height_px} pixels; the limit is {max_pixels}")
+            raise PayloadTooLarge(
+                f"the frame has {raw_width_px * raw_height_px} pixels; the limit is {max_pixels}"
+            )
         if len(data) != raw_width_px * raw_height_px:
             raise InvalidInput(
                 f"a raw {raw_width_px}×{raw_height_px} 8-bit frame has {raw_width_px * raw_height_px} bytes, "
@@ -98,7 +100,9 @@ def decode_frame(
     if width == 0 or height == 0:
         raise InvalidInput(f"the {kind.upper()} header says {width}×{height} pixels")
     if width * height > max_pixels:
-        raise PayloadTooLarge(f"the {kind.upper()} frame has {width}×{height} pixels; the limit is {max_pixels}")
+        raise PayloadTooLarge(
+            f"the {kind.upper()} frame has {width}×{height} pixels; the limit is {max_pixels}"
+        )
     grey = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
     if grey is None:
         raise InvalidInput(f"the {kind.upper()} frame could not be decoded (truncated or corrupt)")

@@ -44,8 +44,7 @@ def parse_led_csv(text: str, *, default_scheme: str) -> list[tuple[int, dict[str
     InvalidInput
         With ``errors`` listing each bad line and column, so a user can fix them all at once.
     """
-    if text.startswith("\ufeff"):  # a BOM from spreadsheet exports
-        text = text[1:]
+    text = text.removeprefix("\ufeff")
     if not text.strip():
         raise InvalidInput("the CSV body is empty; expected a header line and one line per LED")
     # Only the delimiter is guessed (from the header line); quoting stays standard RFC 4180, since
@@ -124,7 +123,11 @@ def _parse_record(record: dict[str, str | None], line: int, default_scheme: str)
     led: dict[str, Any] = {k: v for k, v in values.items() if not k.startswith(("facing_", "beacon_"))}
     led["beacon"] = {"scheme": values.get("beacon_scheme", default_scheme), "value": values["beacon_value"]}
     if any(k in values for k in ("facing_x", "facing_y", "facing_z")):
-        led["facing"] = [values.get("facing_x", 0.0), values.get("facing_y", 0.0), values.get("facing_z", -1.0)]
+        led["facing"] = [
+            values.get("facing_x", 0.0),
+            values.get("facing_y", 0.0),
+            values.get("facing_z", -1.0),
+        ]
     return led, []
 
 

@@ -188,7 +188,9 @@ def _check_map(
         query = select(Led).where(Led.controller_id.in_({r["controller_id"] for r in channel_rows}))
         for led in session.scalars(query):
             if led.id not in excluded and led.channel is not None:
-                seen_channels.setdefault((led.controller_id, led.channel), f"LED {led.id} of venue {led.venue_id}")
+                seen_channels.setdefault(
+                    (led.controller_id, led.channel), f"LED {led.id} of venue {led.venue_id}"
+                )
     for i, row in enumerate(rows):
         who = _describe(row, i if many else None)
         beacon = (row["beacon_scheme"], row["beacon_value"])

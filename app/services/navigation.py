@@ -96,7 +96,9 @@ def put_path_graph(
         session.flush()
     row = models.PathGraph(venue_id=venue_id, source=source)
     row.nodes = [models.PathNode(key=k, x_m=x, y_m=y) for k, (x, y) in graph.nodes.items()]
-    row.edges = [models.PathEdge(from_key=e.from_key, to_key=e.to_key, one_way=e.one_way) for e in graph.edges]
+    row.edges = [
+        models.PathEdge(from_key=e.from_key, to_key=e.to_key, one_way=e.one_way) for e in graph.edges
+    ]
     session.add(row)
     session.commit()
     return StoredGraph(venue_id, venue.map_version, source, graph, report.warnings, report.components,
@@ -141,7 +143,9 @@ def _graph_index(stored: StoredGraph, venue: models.Venue) -> GraphIndex:
     try:
         index = GraphIndex(stored.graph, size_x_m=venue.size_x_m, size_y_m=venue.size_y_m)
     except ValueError as error:  # e.g. a graph stored before the venue changed
-        raise InvalidInput(f"the stored path graph of venue {venue.id} is not usable: {error}; PUT a new one") from error
+        raise InvalidInput(
+            f"the stored path graph of venue {venue.id} is not usable: {error}; PUT a new one"
+        ) from error
     with _INDEX_LOCK:
         _INDEX_CACHE[key] = index
         while len(_INDEX_CACHE) > _INDEX_CACHE_SIZE:
@@ -158,7 +162,11 @@ class RouteTarget:
 
 
 def plan_route(
-    session: Session, venue_id: int, start_xy: tuple[float, float], target: RouteTarget, planner: Planner = "graph"
+    session: Session,
+    venue_id: int,
+    start_xy: tuple[float, float],
+    target: RouteTarget,
+    planner: Planner = "graph",
 ) -> tuple[Route, dict[str, Any]]:
     """Plan a route; returns the route and a description of the resolved target."""
     venue = get_venue(session, venue_id)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any, Literal
 
@@ -62,7 +62,7 @@ class SampleStream:
 class PdFixParams:
     readings: Sequence[PowerReading] = ()
     stream: SampleStream | None = None
-    receiver: Receiver = Receiver()
+    receiver: Receiver = field(default_factory=Receiver)
     solver: PdSolver = "lsq"
     known_height_m: float | None = None
     max_height_m: float | None = None
@@ -115,7 +115,9 @@ def locate_from_pd(session: Session, venue_id: int, params: PdFixParams) -> dict
     R_world_device = None
     if params.pitch_deg is not None or params.roll_deg is not None:
         # heading does not change the receiver normal (device +z): any heading will do
-        R_world_device = geometry.R_world_device_from_attitude(0.0, params.pitch_deg or 0.0, params.roll_deg or 0.0)
+        R_world_device = geometry.R_world_device_from_attitude(
+            0.0, params.pitch_deg or 0.0, params.roll_deg or 0.0
+        )
     room = (venue.size_x_m, venue.size_y_m, venue.size_z_m)
     z_high = min(params.max_height_m or DEFAULT_MAX_RECEIVER_HEIGHT_M, venue.size_z_m)
     start = time.perf_counter()
@@ -151,7 +153,9 @@ def run_pd_solver(
     if solver == "trilateration":
         return solve_trilateration(powers, list(emitters), receiver, height_m=height_m, z_range_m=z_range_m)
     rng = np.random.default_rng(seed)
-    return solve_immune(powers, list(emitters), receiver, room_size_m=room_size_m, rng=rng, z_range_m=z_range_m)
+    return solve_immune(
+        powers, list(emitters), receiver, room_size_m=room_size_m, rng=rng, z_range_m=z_range_m
+    )
 
 
 def _match_readings(
@@ -179,11 +183,15 @@ def _match_readings(
 def _despread(leds: Sequence[Led], stream: SampleStream) -> tuple[list[Led], np.ndarray, np.ndarray]:
     coded = [led for led in leds if led.cdma_code_index is not None]
     if not coded:
-        raise InvalidInput("no LED of this venue has a cdma_code_index, so a sample stream cannot be despread")
+        raise InvalidInput(
+            "no LED of this venue has a cdma_code_index, so a sample stream cannot be despread"
+        )
     if stream.sample_rate_hz % stream.chip_rate_hz > 1e-9 * stream.sample_rate_hz:
         raise InvalidInput("sample_rate_hz must be an integer multiple of chip_rate_hz")
     try:
-        codes = spreading_codes(stream.code_scheme, stream.code_length, [led.cdma_code_index for led in coded])
+        codes = spreading_codes(
+            stream.code_scheme, stream.code_length, [led.cdma_code_index for led in coded]
+        )
     except ValueError as error:
         raise InvalidInput(f"stream codes: {error}") from error
     try:
@@ -195,7 +203,11 @@ def _despread(leds: Sequence[Led], stream: SampleStream) -> tuple[list[Led], np.
         raise InvalidInput(f"the sample stream could not be despread: {error}") from error
     if not result.success or result.powers is None or result.sigmas is None:
         raise InvalidInput(f"the sample stream could not be despread: {result.reason}")
-    if not (np.all(np.isfinite(result.powers)) and np.all(np.isfinite(result.sigmas)) and np.all(result.sigmas > 0)):
+    if not (
+        np.all(np.isfinite(result.powers))
+        and np.all(np.isfinite(result.sigmas))
+        and np.all(result.sigmas > 0)
+    ):
         raise InvalidInput(
             "the sample stream carries no usable LED signal (constant, dark or saturated samples): "
             "its despread powers have no finite, positive noise estimate"
@@ -279,11 +291,16 @@ def calibrate_venue(
         for reading in point.readings:
             led_id = reading.led_id if reading.led_id is not None else by_beacon.get(reading.beacon)  # type: ignore[arg-type]
             if led_id not in index:
-                raise NotFound(f"survey[{s}]: LED {reading.led_id or reading.beacon} is not in venue {venue_id}")
+                raise NotFound(
+                    f"survey[{s}]: LED {reading.led_id or reading.beacon} is not in venue {venue_id}"
+                )
             powers[s, index[led_id]] = reading.power
     positions = np.array([p.position_m for p in survey], dtype=float)
     # only position and facing matter to the fit; K = 1 is a placeholder the fit replaces
-    emitters = [LedEmitter(position_m=np.array([l.x_m, l.y_m, l.z_m]), normal=np.array(l.facing), gain_k=1.0) for l in leds]
+    emitters = [
+        LedEmitter(position_m=np.array([l.x_m, l.y_m, l.z_m]), normal=np.array(l.facing), gain_k=1.0)
+        for l in leds
+    ]
     result = calibrate_leds(positions, powers, emitters, fov_deg=fov_deg)
     per_led = []
     led_reasons = {i: reason for i, reason in result.led_reasons.items()}
@@ -310,6 +327,8 @@ def calibrate_venue(
         stored = True
     reason = None
     if not all_ok:
-        reason = "; ".join(f"LED {leds[i].id}: {why}" for i, why in sorted(led_reasons.items())) or result.reason
+        reason = (
+            "; ".join(f"LED {leds[i].id}: {why}" for i, why in sorted(led_reasons.items())) or result.reason
+        )
     return {"venue_id": venue_id, "map_version": venue.map_version, "success": all_ok,
             "reason": reason, "stored": stored, "leds": per_led}  # fmt: skip

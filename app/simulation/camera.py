@@ -139,8 +139,15 @@ def paper_a_front_camera() -> CameraModel:
     width, height = 3264, 2448
     f = _focal_from_hfov(width, 77.0)
     K = camera_matrix(f, f, (width - 1) / 2.0, (height - 1) / 2.0)
-    return CameraModel(width, height, K, np.zeros(5), row_time_s=15e-6, exposure_s=100e-6,
-                       name="Paper A Pixel front camera (sensor orientation)")
+    return CameraModel(
+        width,
+        height,
+        K,
+        np.zeros(5),
+        row_time_s=15e-6,
+        exposure_s=100e-6,
+        name="Paper A Pixel front camera (sensor orientation)",
+    )
 
 
 def hd_camera() -> CameraModel:
@@ -152,8 +159,9 @@ def hd_camera() -> CameraModel:
     width, height = 1920, 1080
     f = _focal_from_hfov(width, 65.0)
     K = camera_matrix(f, f, (width - 1) / 2.0, (height - 1) / 2.0)
-    return CameraModel(width, height, K, np.zeros(5), row_time_s=25e-6, exposure_s=100e-6,
-                       name="1080p30 phone camera")
+    return CameraModel(
+        width, height, K, np.zeros(5), row_time_s=25e-6, exposure_s=100e-6, name="1080p30 phone camera"
+    )
 
 
 # ------------------------------------------------------------------------------------------------
@@ -266,8 +274,15 @@ class SimOptions:
     jpeg_quality: int | None = None
 
     def __post_init__(self) -> None:
-        nonneg = ("optical_blur_sigma_px", "motion_blur_px", "bloom_spill_fraction", "bloom_length_px",
-                  "ambient_dn", "led_peak_dn", "read_noise_e")
+        nonneg = (
+            "optical_blur_sigma_px",
+            "motion_blur_px",
+            "bloom_spill_fraction",
+            "bloom_length_px",
+            "ambient_dn",
+            "led_peak_dn",
+            "read_noise_e",
+        )
         for attr in nonneg:
             value = float(getattr(self, attr))
             if not math.isfinite(value) or value < 0:
@@ -287,7 +302,8 @@ class SimOptions:
         if not math.isfinite(float(self.motion_blur_angle_deg)):
             raise ValueError("motion_blur_angle_deg must be finite")
         if self.jpeg_quality is not None and not (
-            not isinstance(self.jpeg_quality, bool) and int(self.jpeg_quality) == self.jpeg_quality
+            not isinstance(self.jpeg_quality, bool)
+            and int(self.jpeg_quality) == self.jpeg_quality
             and 1 <= int(self.jpeg_quality) <= 100
         ):
             raise ValueError(
@@ -304,8 +320,14 @@ class SimOptions:
     @classmethod
     def ideal(cls, **overrides: object) -> SimOptions:
         """No blur, bloom, noise or JPEG; LED peak 200 DN (unsaturated) on a 10 DN background."""
-        base: dict[str, object] = dict(optical_blur_sigma_px=0.0, bloom_spill_fraction=0.0, noise=False,
-                                       ambient_dn=10.0, led_peak_dn=200.0, jpeg_quality=None)
+        base: dict[str, object] = {
+            "optical_blur_sigma_px": 0.0,
+            "bloom_spill_fraction": 0.0,
+            "noise": False,
+            "ambient_dn": 10.0,
+            "led_peak_dn": 200.0,
+            "jpeg_quality": None,
+        }
         base.update(overrides)
         return cls(**base)  # type: ignore[arg-type]
 
@@ -413,15 +435,22 @@ def _disc_rim_world(led: SimLed, n_points: int = RIM_POINTS) -> FloatArray:
     return led.position_world_m + r * (np.cos(a)[:, None] * e1 + np.sin(a)[:, None] * e2)
 
 
-def _pose_at(R: FloatArray, t: FloatArray, v_world: FloatArray, w_cam: FloatArray, dt_s: float
-             ) -> tuple[FloatArray, FloatArray]:
+def _pose_at(
+    R: FloatArray, t: FloatArray, v_world: FloatArray, w_cam: FloatArray, dt_s: float
+) -> tuple[FloatArray, FloatArray]:
     """Pose after dt_s of constant velocity: R·exp([ω]× dt), t + v·dt."""
     dR, _ = cv2.Rodrigues((w_cam * dt_s).reshape(3, 1))
     return R @ dR, t + v_world * dt_s
 
 
-def _image_velocity_px_s(point_world: FloatArray, camera: CameraModel, R: FloatArray, t: FloatArray,
-                         v_world: FloatArray, w_cam: FloatArray) -> FloatArray:
+def _image_velocity_px_s(
+    point_world: FloatArray,
+    camera: CameraModel,
+    R: FloatArray,
+    t: FloatArray,
+    v_world: FloatArray,
+    w_cam: FloatArray,
+) -> FloatArray:
     """(du/dt, dv/dt) of a venue point's image (px/s), central finite difference."""
     dt = _VELOCITY_DT_S
     Rp, tp = _pose_at(R, t, v_world, w_cam, dt)
@@ -435,10 +464,10 @@ def _line_kernel(length_px: float, angle_rad: float) -> FloatArray | None:
     """Normalised linear motion-blur kernel of the given length and image direction, or None if < 0.5 px."""
     if length_px < 0.5:
         return None
-    half = int(math.ceil(length_px / 2.0)) + 1
+    half = math.ceil(length_px / 2.0) + 1
     size = 2 * half + 1
     kernel = np.zeros((size, size), dtype=np.float64)
-    n_samples = max(2, int(math.ceil(length_px * 4)) + 1)
+    n_samples = max(2, math.ceil(length_px * 4) + 1)
     s = np.linspace(-length_px / 2.0, length_px / 2.0, n_samples)
     x = half + s * math.cos(angle_rad)
     y = half + s * math.sin(angle_rad)
@@ -453,7 +482,7 @@ def _line_kernel(length_px: float, angle_rad: float) -> FloatArray | None:
 
 def _bloom_kernel(length_px: float) -> FloatArray:
     """Column kernel (k, 1) spreading spilled charge to rows ±1…±L, weights ∝ exp(−|d|/length), sum 1."""
-    reach = max(1, int(math.ceil(3.0 * length_px)))
+    reach = max(1, math.ceil(3.0 * length_px))
     d = np.arange(-reach, reach + 1, dtype=float)
     w = np.exp(-np.abs(d) / max(length_px, 1e-6))
     w[reach] = 0.0  # the saturated pixel itself keeps none of the spill
@@ -529,8 +558,12 @@ def simulate_frame(
     if not isinstance(opts, SimOptions):
         raise ValueError("options must be a SimOptions")
     R = np.asarray(R_world_cam, dtype=float)
-    if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not np.allclose(R.T @ R, np.eye(3), atol=1e-6) \
-            or np.linalg.det(R) < 0:
+    if (
+        R.shape != (3, 3)
+        or not np.all(np.isfinite(R))
+        or not np.allclose(R.T @ R, np.eye(3), atol=1e-6)
+        or np.linalg.det(R) < 0
+    ):
         raise ValueError("R_world_cam must be a 3x3 rotation matrix")
     t = np.asarray(t_world_cam, dtype=float).reshape(-1)
     if t.shape != (3,) or not np.all(np.isfinite(t)):
@@ -556,7 +589,7 @@ def simulate_frame(
     truths: list[LedTruth] = []
 
     extra_kernel = _line_kernel(opts.motion_blur_px, math.radians(opts.motion_blur_angle_deg))
-    bloom_reach = int(math.ceil(3.0 * opts.bloom_length_px)) if opts.bloom_spill_fraction > 0 else 0
+    bloom_reach = math.ceil(3.0 * opts.bloom_length_px) if opts.bloom_spill_fraction > 0 else 0
 
     for led, phase_s in zip(leds, phases):
         centre_px, depth = project_points(led.position_world_m[None], R, t, camera.K, camera.distortion)
@@ -594,28 +627,34 @@ def simulate_frame(
             diameter_px = 2.0 * math.sqrt(_polygon_area(rim_px) / math.pi)
             # render box: rim box + blur/motion/bloom margin
             exposure_motion_px = float(np.hypot(*vel)) * camera.exposure_s
-            span_rows = (v_max - v_min + 1.0)
+            span_rows = v_max - v_min + 1.0
             speed_px_s = float(np.hypot(*vel))
             skew_px = speed_px_s * (abs(rendered_centre[1] - v_mid) + span_rows) * camera.row_time_s
-            margin = int(math.ceil(4.0 * opts.optical_blur_sigma_px + exposure_motion_px + opts.motion_blur_px
-                                   + skew_px)) + 2 + bloom_reach
-            bu0 = max(0, int(math.floor(min(u_min, rendered_centre[0] - (centre[0] - u_min)))) - margin)
-            bv0 = max(0, int(math.floor(min(v_min, rendered_centre[1] - (centre[1] - v_min)))) - margin)
-            bu1 = min(W, int(math.ceil(max(u_max, rendered_centre[0] + (u_max - centre[0])))) + margin + 1)
-            bv1 = min(H, int(math.ceil(max(v_max, rendered_centre[1] + (v_max - centre[1])))) + margin + 1)
+            margin = (
+                math.ceil(
+                    4.0 * opts.optical_blur_sigma_px + exposure_motion_px + opts.motion_blur_px + skew_px
+                )
+                + 2
+                + bloom_reach
+            )
+            bu0 = max(0, math.floor(min(u_min, rendered_centre[0] - (centre[0] - u_min))) - margin)
+            bv0 = max(0, math.floor(min(v_min, rendered_centre[1] - (centre[1] - v_min))) - margin)
+            bu1 = min(W, math.ceil(max(u_max, rendered_centre[0] + (u_max - centre[0]))) + margin + 1)
+            bv1 = min(H, math.ceil(max(v_max, rendered_centre[1] + (v_max - centre[1]))) + margin + 1)
             inside = u_max >= -0.5 and v_max >= -0.5 and u_min <= W - 0.5 and v_min <= H - 0.5
             if inside and bu1 > bu0 and bv1 > bv0:
                 # the coverage raster is built on a box unclipped by the skew margin so remap has data
-                cov = _render_coverage(rim_px, bu0, bv0, bu1, bv1, centre, vel, moving, camera, v_mid, opts,
-                                       extra_kernel)
+                cov = _render_coverage(
+                    rim_px, bu0, bv0, bu1, bv1, centre, vel, moving, camera, v_mid, opts, extra_kernel
+                )
                 if float(cov.max()) > 0:
                     visible = True
                     # truth box: the rim's extent moved with the (skewed) centre, clipped to the image
                     du, dv = rendered_centre - centre
-                    vis_u0 = max(0, int(math.floor(u_min + du + 0.5)))
-                    vis_v0 = max(0, int(math.floor(v_min + dv + 0.5)))
-                    vis_u1 = min(W - 1, int(math.floor(u_max + du + 0.5)))
-                    vis_v1 = min(H - 1, int(math.floor(v_max + dv + 0.5)))
+                    vis_u0 = max(0, math.floor(u_min + du + 0.5))
+                    vis_v0 = max(0, math.floor(v_min + dv + 0.5))
+                    vis_u1 = min(W - 1, math.floor(u_max + du + 0.5))
+                    vis_v1 = min(H - 1, math.floor(v_max + dv + 0.5))
                     bbox = (vis_u0, vis_v0, vis_u1 - vis_u0 + 1, vis_v1 - vis_v0 + 1)
                     # §1.1: row v integrates the waveform over [t0 + v·t_row, t0 + v·t_row + T_exp]
                     rows = np.arange(bv0, bv1, dtype=float)
@@ -623,12 +662,21 @@ def simulate_frame(
                     level = led.waveform.mean_level(t_row0, t_row0 + camera.exposure_s).astype(np.float32)
                     peak = np.float32(opts.led_peak_dn * led.brightness)
                     contributions.append(((bu0, bv0, bu1, bv1), cov * (level[:, None] * peak)))
-        truths.append(LedTruth(
-            led_id=led.led_id, beacon_scheme=led.beacon_scheme, beacon_value=led.beacon_value,
-            centre_px=centre, rendered_centre_px=rendered_centre, depth_m=depth_m,
-            diameter_px=diameter_px if visible else float("nan"), visible=visible,
-            fully_inside=fully_inside and visible, bbox=bbox, phase_s=phase_s,
-        ))
+        truths.append(
+            LedTruth(
+                led_id=led.led_id,
+                beacon_scheme=led.beacon_scheme,
+                beacon_value=led.beacon_value,
+                centre_px=centre,
+                rendered_centre_px=rendered_centre,
+                depth_m=depth_m,
+                diameter_px=diameter_px if visible else float("nan"),
+                visible=visible,
+                fully_inside=fully_inside and visible,
+                bbox=bbox,
+                phase_s=phase_s,
+            )
+        )
 
     image = _sensor(H, W, contributions, opts, gain, rng)
     if opts.jpeg_quality is not None:
@@ -637,13 +685,31 @@ def simulate_frame(
             raise RuntimeError("JPEG encoding failed")
         image = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
 
-    return SimulatedFrame(image=image, leds=tuple(truths), R_world_cam=R.copy(), t_world_cam=t.copy(),
-                          frame_start_s=frame_start_s, camera=camera, options=opts)
+    return SimulatedFrame(
+        image=image,
+        leds=tuple(truths),
+        R_world_cam=R.copy(),
+        t_world_cam=t.copy(),
+        frame_start_s=frame_start_s,
+        camera=camera,
+        options=opts,
+    )
 
 
-def _render_coverage(rim_px: FloatArray, bu0: int, bv0: int, bu1: int, bv1: int, centre: FloatArray,
-                     vel: FloatArray, moving: bool, camera: CameraModel, v_mid: float, opts: SimOptions,
-                     extra_kernel: FloatArray | None) -> NDArray[np.float32]:
+def _render_coverage(
+    rim_px: FloatArray,
+    bu0: int,
+    bv0: int,
+    bu1: int,
+    bv1: int,
+    centre: FloatArray,
+    vel: FloatArray,
+    moving: bool,
+    camera: CameraModel,
+    v_mid: float,
+    opts: SimOptions,
+    extra_kernel: FloatArray | None,
+) -> NDArray[np.float32]:
     """Lamp coverage in box [bu0, bu1) × [bv0, bv1) after skew, motion blur and optical blur."""
     width, height = bu1 - bu0, bv1 - bv0
     cov = _coverage(rim_px, bu0, bv0, width, height)
@@ -656,8 +722,9 @@ def _render_coverage(rim_px: FloatArray, bu0: int, bv0: int, bu1: int, bv1: int,
         map_x = (uu[None, :] - bu0 - np.float32(vel[0]) * tau[:, None]).astype(np.float32)
         row_src = (vv - bv0 - np.float32(vel[1]) * tau)[:, None]
         map_y = np.broadcast_to(row_src, (height, width)).astype(np.float32)
-        cov = cv2.remap(cov, map_x, map_y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                        borderValue=0.0)
+        cov = cv2.remap(
+            cov, map_x, map_y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0
+        )
         # motion during the exposure: a line of length |vel|·T_exp along the motion (§1.5 blur)
         k = _line_kernel(float(np.hypot(*vel)) * camera.exposure_s, math.atan2(vel[1], vel[0]))
         if k is not None:
@@ -667,8 +734,7 @@ def _render_coverage(rim_px: FloatArray, bu0: int, bv0: int, bu1: int, bv1: int,
     if opts.optical_blur_sigma_px > 0:
         # §1.5: Gaussian PSF applied before the temporal (rolling-shutter) model
         sigma = opts.optical_blur_sigma_px
-        cov = cv2.GaussianBlur(cov, (0, 0), sigmaX=sigma, sigmaY=sigma,
-                               borderType=cv2.BORDER_CONSTANT)
+        cov = cv2.GaussianBlur(cov, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_CONSTANT)
     return cov
 
 
@@ -692,13 +758,19 @@ def _merge_boxes(boxes: list[tuple[int, int, int, int]]) -> list[tuple[int, int,
 
 
 def _background_cdf(opts: SimOptions, gain: float) -> FloatArray:
-    return _background_cdf_cached(float(opts.ambient_dn), float(gain), float(opts.full_well_e),
-                                  float(opts.read_noise_e), bool(opts.noise))
+    return _background_cdf_cached(
+        float(opts.ambient_dn),
+        float(gain),
+        float(opts.full_well_e),
+        float(opts.read_noise_e),
+        bool(opts.noise),
+    )
 
 
 @functools.lru_cache(maxsize=64)
-def _background_cdf_cached(ambient_dn: float, gain: float, full_well_e: float, read_noise_e: float,
-                           noise: bool) -> FloatArray:
+def _background_cdf_cached(
+    ambient_dn: float, gain: float, full_well_e: float, read_noise_e: float, noise: bool
+) -> FloatArray:
     """CDF over the 256 output codes of a pixel that sees only the ambient level, shape (256,).
 
     Exact for the sensor chain of :func:`_sensor_region` without bloom (the ambient is below full
@@ -715,7 +787,7 @@ def _background_cdf_cached(ambient_dn: float, gain: float, full_well_e: float, r
         step.setflags(write=False)
         return step
     spread = 12.0 * math.sqrt(lam) + 12.0
-    n = np.arange(max(0, int(math.floor(lam - spread))), int(math.ceil(lam + spread)) + 1, dtype=float)
+    n = np.arange(max(0, math.floor(lam - spread)), math.ceil(lam + spread) + 1, dtype=float)
     p_n = stats.poisson.pmf(n, lam) if lam > 0 else (n == 0).astype(float)
     n = np.minimum(n, full_well)
     sigma = max(read_noise_e, 1e-9)
@@ -729,8 +801,9 @@ def _background_cdf_cached(ambient_dn: float, gain: float, full_well_e: float, r
     return out
 
 
-def _sample_background(H: int, W: int, opts: SimOptions, gain: float, rng: np.random.Generator
-                       ) -> NDArray[np.uint8]:
+def _sample_background(
+    H: int, W: int, opts: SimOptions, gain: float, rng: np.random.Generator
+) -> NDArray[np.uint8]:
     """Whole-frame background codes by inverse-CDF lookup of 16-bit uniform draws.
 
     A 65 536-entry table maps each 16-bit draw to the code whose CDF interval contains it, so every
@@ -746,8 +819,14 @@ def _sample_background(H: int, W: int, opts: SimOptions, gain: float, rng: np.ra
     return np.take(table, draws)
 
 
-def _sensor(H: int, W: int, contributions: list[tuple[tuple[int, int, int, int], NDArray[np.float32]]],
-            opts: SimOptions, gain: float, rng: np.random.Generator) -> NDArray[np.uint8]:
+def _sensor(
+    H: int,
+    W: int,
+    contributions: list[tuple[tuple[int, int, int, int], NDArray[np.float32]]],
+    opts: SimOptions,
+    gain: float,
+    rng: np.random.Generator,
+) -> NDArray[np.uint8]:
     """The 8-bit frame: sampled background, then every (merged) lamp box through the sensor chain."""
     image = _sample_background(H, W, opts, gain, rng)
     boxes = _merge_boxes([box for box, _ in contributions])
@@ -756,13 +835,14 @@ def _sensor(H: int, W: int, contributions: list[tuple[tuple[int, int, int, int],
         expected = np.full((bv1 - bv0, bu1 - bu0), opts.ambient_dn, dtype=np.float32)
         for (cu0, cv0, cu1, cv1), contrib in contributions:
             if cu0 >= bu0 and cv0 >= bv0 and cu1 <= bu1 and cv1 <= bv1:
-                expected[cv0 - bv0:cv1 - bv0, cu0 - bu0:cu1 - bu0] += contrib
+                expected[cv0 - bv0 : cv1 - bv0, cu0 - bu0 : cu1 - bu0] += contrib
         image[bv0:bv1, bu0:bu1] = _sensor_region(expected, opts, gain, rng)
     return image
 
 
-def _sensor_region(expected_dn: NDArray[np.float32], opts: SimOptions, gain: float,
-                   rng: np.random.Generator) -> NDArray[np.uint8]:
+def _sensor_region(
+    expected_dn: NDArray[np.float32], opts: SimOptions, gain: float, rng: np.random.Generator
+) -> NDArray[np.uint8]:
     """Expected DN → e⁻ → Poisson shot noise → full-well clip + bloom → read noise → 8-bit (§1.5, §1.6)."""
     full_well = np.float32(opts.full_well_e)
     electrons = expected_dn / np.float32(gain)  # DN → e⁻ (÷ conversion gain)
@@ -774,8 +854,9 @@ def _sensor_region(expected_dn: NDArray[np.float32], opts: SimOptions, gain: flo
         if float(excess.max()) > 0:
             # §1.5: clip at full well, spill a fraction of the excess along the column
             kernel = _bloom_kernel(opts.bloom_length_px).astype(np.float32)
-            spill = cv2.filter2D(excess * np.float32(opts.bloom_spill_fraction), -1, kernel,
-                                 borderType=cv2.BORDER_CONSTANT)
+            spill = cv2.filter2D(
+                excess * np.float32(opts.bloom_spill_fraction), -1, kernel, borderType=cv2.BORDER_CONSTANT
+            )
             electrons = np.minimum(electrons, full_well) + spill
     electrons = np.minimum(electrons, full_well)
     if opts.noise and opts.read_noise_e > 0:

@@ -38,7 +38,10 @@ def paper_c_leds() -> tuple[LedEmitter, ...]:
         assert led.tx_power_w is not None and led.half_power_angle_deg is not None
         leds.append(
             LedEmitter.from_half_power_angle(
-                (led.x_m, led.y_m, led.z_m), led.tx_power_w, led.half_power_angle_deg, code_index=led.cdma_code_index
+                (led.x_m, led.y_m, led.z_m),
+                led.tx_power_w,
+                led.half_power_angle_deg,
+                code_index=led.cdma_code_index,
             )
         )
     return tuple(leds)
@@ -46,7 +49,9 @@ def paper_c_leds() -> tuple[LedEmitter, ...]:
 
 def paper_c_receiver() -> Receiver:
     """Paper C's PD: A = 1 cm², FOV 90°, Ts = 1, no concentrator (G = 1); γ = 0.53 A/W (Komine)."""
-    return Receiver(area_m2=1e-4, fov_deg=90.0, filter_gain=1.0, concentrator_index=None, responsivity_a_per_w=0.53)
+    return Receiver(
+        area_m2=1e-4, fov_deg=90.0, filter_gain=1.0, concentrator_index=None, responsivity_a_per_w=0.53
+    )
 
 
 def paper_c_test_grid() -> FloatArray:
@@ -88,7 +93,9 @@ def simulate_powers(
     to the signal before the noise; ``sigmas`` are those a receiver would believe (of the unimpaired
     powers when an SNR is targeted, from the detected total power with Komine).
     """
-    truth = received_power(positions_m, leds, receiver, receiver_normal=receiver_normal, R_world_device=R_world_device)
+    truth = received_power(
+        positions_m, leds, receiver, receiver_normal=receiver_normal, R_world_device=R_world_device
+    )
     impaired = truth.copy()
     n_leds = truth.shape[1]
     if blocked_led is not None:
@@ -165,18 +172,29 @@ def simulate_cdma_stream(
     period = n_chips * samples_per_chip
     sample_rate_hz = chip_rate_hz * samples_per_chip
     phases = (
-        rng.integers(0, period, size=len(leds)).astype(np.int64) if asynchronous else np.zeros(len(leds), np.int64)
+        rng.integers(0, period, size=len(leds)).astype(np.int64)
+        if asynchronous
+        else np.zeros(len(leds), np.int64)
     )
     total = np.full(n_periods * period, float(ambient_w))
     for i in range(len(leds)):
         wave = drive_waveform(
-            codes[i], chip_rate_hz=chip_rate_hz, sample_rate_hz=sample_rate_hz, n_periods=n_periods,
-            on_level_w=1.0, off_level_w=off_level_fraction, phase_samples=int(phases[i]),
+            codes[i],
+            chip_rate_hz=chip_rate_hz,
+            sample_rate_hz=sample_rate_hz,
+            n_periods=n_periods,
+            on_level_w=1.0,
+            off_level_w=off_level_fraction,
+            phase_samples=int(phases[i]),
         )
         total += gains[i] * wave  # r[n] = Σ h_i x_i[n] + b
     if komine is not None:
         mean_power = np.array([float(total.mean())])
-        sigma = float(komine_noise(mean_power, receiver, bandwidth_hz=sample_rate_hz / 2.0, params=komine).sigma_power_w[0])
+        sigma = float(
+            komine_noise(
+                mean_power, receiver, bandwidth_hz=sample_rate_hz / 2.0, params=komine
+            ).sigma_power_w[0]
+        )
     else:
         sigma = float(sigma_sample_w or 0.0)
     samples = total + sigma * rng.standard_normal(total.shape)

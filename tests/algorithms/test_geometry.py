@@ -36,7 +36,11 @@ def test_attitude_round_trips(heading: float, pitch: float, roll: float) -> None
     R = geometry.R_world_device_from_attitude(heading, pitch, roll)
     assert np.allclose(R.T @ R, np.eye(3), atol=1e-12) and np.linalg.det(R) == pytest.approx(1)
     h, p, r = geometry.attitude_from_R_world_device(R)
-    assert abs(geometry.angle_diff_deg(h, heading)) < 1e-7 and p == pytest.approx(pitch) and r == pytest.approx(roll)
+    assert (
+        abs(geometry.angle_diff_deg(h, heading)) < 1e-7
+        and p == pytest.approx(pitch)
+        and r == pytest.approx(roll)
+    )
     # the accelerometer reads venue "up" in device coordinates: the same tilt comes back
     gravity = R.T @ np.array([0, 0, 9.81])
     assert geometry.tilt_from_gravity(gravity) == pytest.approx((pitch, roll), abs=1e-9)
@@ -70,4 +74,6 @@ def test_projection_of_a_point_straight_above_a_flat_front_camera() -> None:
 
 def test_angle_helpers() -> None:
     assert geometry.wrap_deg(-10) == 350 and geometry.wrap_deg(720) == 0
-    assert geometry.angle_diff_deg(10, 350) == pytest.approx(20) and geometry.angle_diff_deg(350, 10) == pytest.approx(-20)
+    assert geometry.angle_diff_deg(10, 350) == pytest.approx(20) and geometry.angle_diff_deg(
+        350, 10
+    ) == pytest.approx(-20)

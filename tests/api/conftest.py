@@ -13,7 +13,14 @@ PROBLEM_JSON = "application/problem+json"
 
 
 def led(x: float, y: float, beacon: int, **extra: Any) -> dict[str, Any]:
-    return {"x_m": x, "y_m": y, "z_m": 2.65, "diameter_m": 0.2, "beacon": {"scheme": "manchester", "value": beacon}, **extra}
+    return {
+        "x_m": x,
+        "y_m": y,
+        "z_m": 2.65,
+        "diameter_m": 0.2,
+        "beacon": {"scheme": "manchester", "value": beacon},
+        **extra,
+    }
 
 
 @pytest.fixture

@@ -52,7 +52,10 @@ def simulate(seed: int, position: tuple[float, float, float], heading_deg: float
              roll_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     rng = np.random.default_rng(seed)
     sim_leds, _ = scene_leds(paper_a_room())
-    R_world_cam = geometry.R_world_device_from_attitude(heading_deg, pitch_deg, roll_deg) @ geometry.R_DEVICE_FRONT_CAMERA
+    R_world_cam = (
+        geometry.R_world_device_from_attitude(heading_deg, pitch_deg, roll_deg)
+        @ geometry.R_DEVICE_FRONT_CAMERA
+    )
     frame = simulate_frame(CAMERA, sim_leds, R_world_cam, np.array(position), options=SimOptions(), rng=rng)
     return frame.image, np.array(position)
 
@@ -78,7 +81,10 @@ def compass(venue_heading_deg: float) -> float:
 
 def test_png_frame_gives_a_fix_at_the_true_position(client: TestClient, keys: Keys, room: dict) -> None:
     image, truth = simulate(11, (1.2, 1.3, 1.1), heading_deg=30.0)
-    params = {"camera_profile_id": room["profile"]["id"], "imu": {"heading_deg": compass(31.0), "pitch_deg": 0, "roll_deg": 0}}
+    params = {
+        "camera_profile_id": room["profile"]["id"],
+        "imu": {"heading_deg": compass(31.0), "pitch_deg": 0, "roll_deg": 0},
+    }
     response = post_frame(client, keys, room["venue"]["id"], png(image), params)
     assert response.status_code == 200, response.text
     fix = response.json()
@@ -89,14 +95,24 @@ def test_png_frame_gives_a_fix_at_the_true_position(client: TestClient, keys: Ke
     assert abs(geometry.angle_diff_deg(fix["heading_deg"], 30.0)) < 1.0
     used = [l for l in fix["leds"] if l["used"]]
     assert len(used) >= 2 and all(l["led_id"] == room["leds"][l["beacon"]["value"]]["id"] for l in used)
-    assert fix["uncertainty"]["accuracy_m"] > 0 and set(fix["timings_ms"]) >= {"detect_ms", "solve_ms", "total_ms"}
+    assert fix["uncertainty"]["accuracy_m"] > 0 and set(fix["timings_ms"]) >= {
+        "detect_ms",
+        "solve_ms",
+        "total_ms",
+    }
 
 
 def test_jpeg_and_raw_frames(client: TestClient, keys: Keys, room: dict) -> None:
     image, truth = simulate(12, (2.0, 1.6, 1.3), heading_deg=200.0)
-    base = {"camera_profile_id": room["profile"]["id"], "imu": {"heading_deg": compass(200.0), "gravity": [0, 0, 9.81]}}
+    base = {
+        "camera_profile_id": room["profile"]["id"],
+        "imu": {"heading_deg": compass(200.0), "gravity": [0, 0, 9.81]},
+    }
     jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
-    for data, extra in ((jpeg, {}), (image.tobytes(), {"width_px": image.shape[1], "height_px": image.shape[0]})):
+    for data, extra in (
+        (jpeg, {}),
+        (image.tobytes(), {"width_px": image.shape[1], "height_px": image.shape[0]}),
+    ):
         fix = post_frame(client, keys, room["venue"]["id"], data, {**base, **extra}).json()
         position = np.array([fix["position"][k] for k in ("x_m", "y_m", "z_m")])
         assert np.linalg.norm(position - truth) < TOLERANCE_M, fix
@@ -122,14 +138,19 @@ def test_paper_solvers_and_decoders_are_selectable(client: TestClient, keys: Key
 def test_mirrored_front_camera_frames(client: TestClient, keys: Keys, room: dict) -> None:
     image, truth = simulate(14, (1.5, 2.0, 1.4), heading_deg=300.0)
     mirrored = cv2.flip(image, 1)
-    profile = client.post("/v1/camera-profiles", json=profile_body(name="mirrored", mirrored=True), headers=keys.admin).json()
-    params = {"camera_profile_id": profile["id"], "imu": {"heading_deg": compass(300.0), "pitch_deg": 0, "roll_deg": 0}}
+    profile = client.post(
+        "/v1/camera-profiles", json=profile_body(name="mirrored", mirrored=True), headers=keys.admin
+    ).json()
+    params = {
+        "camera_profile_id": profile["id"],
+        "imu": {"heading_deg": compass(300.0), "pitch_deg": 0, "roll_deg": 0},
+    }
     fix = post_frame(client, keys, room["venue"]["id"], png(mirrored), params).json()
     position = np.array([fix["position"][k] for k in ("x_m", "y_m", "z_m")])
     assert np.linalg.norm(position - truth) < TOLERANCE_M
     # reported pixels are those of the uploaded (mirrored) frame: bright there
     for led in fix["leds"]:
-        assert mirrored[int(round(led["pixel_v_px"])), int(round(led["pixel_u_px"]))] > 0
+        assert mirrored[round(led["pixel_v_px"]), round(led["pixel_u_px"])] > 0
 
 
 def test_column_readout_sensor(client: TestClient, keys: Keys, room: dict) -> None:
@@ -145,7 +166,10 @@ def test_column_readout_sensor(client: TestClient, keys: Keys, room: dict) -> No
     )  # fmt: skip
     profile = client.post("/v1/camera-profiles", json=body, headers=keys.admin)
     assert profile.status_code == 201, profile.text
-    params = {"camera_profile_id": profile.json()["id"], "imu": {"heading_deg": compass(45.0), "pitch_deg": 0, "roll_deg": 0}}
+    params = {
+        "camera_profile_id": profile.json()["id"],
+        "imu": {"heading_deg": compass(45.0), "pitch_deg": 0, "roll_deg": 0},
+    }
     fix = post_frame(client, keys, room["venue"]["id"], png(uploaded), params).json()
     assert fix["position"] is not None, fix["no_fix_reason"]
     position = np.array([fix["position"][k] for k in ("x_m", "y_m", "z_m")])
@@ -164,7 +188,9 @@ def test_inline_camera_and_tilted_phone(client: TestClient, keys: Keys, room: di
 
 def test_frame_without_leds_is_a_200_no_fix(client: TestClient, keys: Keys, room: dict) -> None:
     dark = np.full((CAMERA.height_px, CAMERA.width_px), 20, np.uint8)
-    response = post_frame(client, keys, room["venue"]["id"], png(dark), {"camera_profile_id": room["profile"]["id"]})
+    response = post_frame(
+        client, keys, room["venue"]["id"], png(dark), {"camera_profile_id": room["profile"]["id"]}
+    )
     assert response.status_code == 200
     fix = response.json()
     assert fix["position"] is None and "no LED" in fix["no_fix_reason"] and fix["leds"] == []
@@ -173,27 +199,42 @@ def test_frame_without_leds_is_a_200_no_fix(client: TestClient, keys: Keys, room
 def test_bad_frames_and_params_are_clear_4xx(client: TestClient, keys: Keys, room: dict) -> None:
     venue_id, profile_id = room["venue"]["id"], room["profile"]["id"]
     ok = {"camera_profile_id": profile_id}
-    assert_problem(post_frame(client, keys, venue_id, b"not an image at all", ok), 422, "neither JPEG nor PNG")
+    assert_problem(
+        post_frame(client, keys, venue_id, b"not an image at all", ok), 422, "neither JPEG nor PNG"
+    )
     image, _ = simulate(17, (1.0, 1.0, 1.2), heading_deg=0.0)
     broken_png = png(image)[:2000]
     assert_problem(post_frame(client, keys, venue_id, broken_png, ok), 422, "could not be decoded")
     # a PNG header claiming 100 000 × 100 000 pixels is refused before decoding
-    huge = b"\x89PNG\r\n\x1a\n" + b"\x00\x00\x00\rIHDR" + (100_000).to_bytes(4, "big") * 2 + b"\x08\x00\x00\x00\x00"
+    huge = (
+        b"\x89PNG\r\n\x1a\n"
+        + b"\x00\x00\x00\rIHDR"
+        + (100_000).to_bytes(4, "big") * 2
+        + b"\x08\x00\x00\x00\x00"
+    )
     assert_problem(post_frame(client, keys, venue_id, huge, ok), 413, "pixels")
-    assert_problem(post_frame(client, keys, venue_id, b"\x00" * 100, {**ok, "width_px": 10, "height_px": 20}), 422, "bytes")
+    assert_problem(
+        post_frame(client, keys, venue_id, b"\x00" * 100, {**ok, "width_px": 10, "height_px": 20}),
+        422,
+        "bytes",
+    )
     assert_problem(post_frame(client, keys, venue_id, png(image[:500, :500]), ok), 422, "aspect ratio")
-    nan_params = '{"camera_profile_id": %d, "imu": {"heading_deg": NaN, "pitch_deg": 0}}' % profile_id
+    nan_params = f'{{"camera_profile_id": {profile_id}, "imu": {{"heading_deg": NaN, "pitch_deg": 0}}}}'
     response = client.post(
         f"/v1/venues/{venue_id}/fixes/camera",
         files={"frame": ("f.png", png(image), "image/png")}, data={"params": nan_params}, headers=keys.device,
     )  # fmt: skip
     assert_problem(response, 422)
-    assert_problem(post_frame(client, keys, venue_id, png(image), {"camera_profile_id": 999}), 404, "camera profile 999")
+    assert_problem(
+        post_frame(client, keys, venue_id, png(image), {"camera_profile_id": 999}), 404, "camera profile 999"
+    )
     assert_problem(post_frame(client, keys, 999, png(image), ok), 404, "venue 999")
     assert_problem(post_frame(client, keys, venue_id, png(image), {}), 422, "camera_profile_id")
     assert_problem(post_frame(client, keys, venue_id, png(image), {**ok, "solver": "magic"}), 422)
     assert_problem(post_frame(client, keys, venue_id, png(image), ok, headers=keys.viewer), 403)
-    no_frame = client.post(f"/v1/venues/{venue_id}/fixes/camera", data={"params": json.dumps(ok)}, headers=keys.device)
+    no_frame = client.post(
+        f"/v1/venues/{venue_id}/fixes/camera", data={"params": json.dumps(ok)}, headers=keys.device
+    )
     assert_problem(no_frame, 422)
 
 
@@ -207,6 +248,8 @@ def test_a_50_megapixel_phone_jpeg_passes(client: TestClient, keys: Keys, room: 
     assert len(data) > 1_000_000
     inline = {"width_px": width, "height_px": height, "fx_px": 6000.0, "fy_px": 6000.0, "cx_px": width / 2,
               "cy_px": height / 2, "row_time_us": 5.0, "exposure_us": 100.0}  # fmt: skip
-    response = post_frame(client, keys, room["venue"]["id"], data, {"camera": inline}, filename="IMG_0001.jpg")
+    response = post_frame(
+        client, keys, room["venue"]["id"], data, {"camera": inline}, filename="IMG_0001.jpg"
+    )
     assert response.status_code == 200, response.text
     assert response.json()["position"] is None and response.json()["no_fix_reason"]

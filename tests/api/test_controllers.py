@@ -17,7 +17,9 @@ def test_controller_crud(client: TestClient, keys: Keys) -> None:
     assert created.status_code == 201, created.text
     controller = created.json()
     assert controller["led_count"] == 0
-    patched = client.patch(f"/v1/controllers/{controller['id']}", json={"address": "/dev/ttyUSB0"}, headers=keys.admin)
+    patched = client.patch(
+        f"/v1/controllers/{controller['id']}", json={"address": "/dev/ttyUSB0"}, headers=keys.admin
+    )
     assert patched.json()["address"] == "/dev/ttyUSB0"
     assert client.get("/v1/controllers", headers=keys.admin).json()["total"] == 1
     assert client.delete(f"/v1/controllers/{controller['id']}", headers=keys.admin).status_code == 204
@@ -32,17 +34,27 @@ def test_bad_addresses_are_422(client: TestClient, keys: Keys) -> None:
 
 
 def test_controller_in_use_cannot_be_deleted(client: TestClient, keys: Keys, venue: dict) -> None:
-    controller = client.post("/v1/controllers", json={"name": "c", "address": "loop://"}, headers=keys.admin).json()
+    controller = client.post(
+        "/v1/controllers", json={"name": "c", "address": "loop://"}, headers=keys.admin
+    ).json()
     wired = client.post(
-        f"/v1/venues/{venue['id']}/leds", json=led(2, 2, 20, controller_id=controller["id"], channel=0), headers=keys.admin
+        f"/v1/venues/{venue['id']}/leds",
+        json=led(2, 2, 20, controller_id=controller["id"], channel=0),
+        headers=keys.admin,
     )
     assert wired.status_code == 201, wired.text
     assert client.get(f"/v1/controllers/{controller['id']}", headers=keys.admin).json()["led_count"] == 1
     before = snapshot(client, keys, venue["id"])
-    assert_problem(client.delete(f"/v1/controllers/{controller['id']}", headers=keys.admin), 409, "still drives")
+    assert_problem(
+        client.delete(f"/v1/controllers/{controller['id']}", headers=keys.admin), 409, "still drives"
+    )
     # a second LED on the same channel of that controller is a conflict
     assert_problem(
-        client.post(f"/v1/venues/{venue['id']}/leds", json=led(1, 2, 21, controller_id=controller["id"], channel=0), headers=keys.admin),
+        client.post(
+            f"/v1/venues/{venue['id']}/leds",
+            json=led(1, 2, 21, controller_id=controller["id"], channel=0),
+            headers=keys.admin,
+        ),
         409,
         "channel 0",
     )
@@ -51,4 +63,6 @@ def test_controller_in_use_cannot_be_deleted(client: TestClient, keys: Keys, ven
 
 def test_duplicate_controller_name_is_409(client: TestClient, keys: Keys) -> None:
     client.post("/v1/controllers", json={"name": "c", "address": "loop://"}, headers=keys.admin)
-    assert_problem(client.post("/v1/controllers", json={"name": "c", "address": "loop://"}, headers=keys.admin), 409)
+    assert_problem(
+        client.post("/v1/controllers", json={"name": "c", "address": "loop://"}, headers=keys.admin), 409
+    )

@@ -31,7 +31,10 @@ def test_request_id_is_echoed_and_put_in_problems(client: TestClient) -> None:
     assert response.headers["x-request-id"] == "abc-123"
     assert response.json()["request_id"] == "abc-123"
     generated = client.get("/healthz", headers={"X-Request-ID": "bad id with spaces"})
-    assert generated.headers["x-request-id"] != "bad id with spaces" and len(generated.headers["x-request-id"]) == 32
+    assert (
+        generated.headers["x-request-id"] != "bad id with spaces"
+        and len(generated.headers["x-request-id"]) == 32
+    )
 
 
 def test_unknown_route_and_method_are_problems(client: TestClient, keys: Keys) -> None:
@@ -39,7 +42,9 @@ def test_unknown_route_and_method_are_problems(client: TestClient, keys: Keys) -
     assert_problem(client.put("/v1/venues", headers=keys.admin), 405)
 
 
-def test_unexpected_errors_are_logged_500_problems(settings: Settings, caplog: pytest.LogCaptureFixture, monkeypatch) -> None:
+def test_unexpected_errors_are_logged_500_problems(
+    settings: Settings, caplog: pytest.LogCaptureFixture, monkeypatch
+) -> None:
     from app.services import venues
 
     def broken(*args, **kwargs):
@@ -47,7 +52,10 @@ def test_unexpected_errors_are_logged_500_problems(settings: Settings, caplog: p
 
     monkeypatch.setattr(venues, "list_venues", broken)
     app = create_app(settings.model_copy(update={"auth_enabled": False}))
-    with TestClient(app, raise_server_exceptions=False) as client, caplog.at_level(logging.ERROR, logger="app.api"):
+    with (
+        TestClient(app, raise_server_exceptions=False) as client,
+        caplog.at_level(logging.ERROR, logger="app.api"),
+    ):
         response = client.get("/v1/venues", headers={"X-Request-ID": "req-500"})
     problem = assert_problem(response, 500)
     assert "boom" not in problem["detail"]  # internals are not leaked

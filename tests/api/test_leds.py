@@ -25,15 +25,22 @@ def test_led_map_carries_an_etag_that_every_change_bumps(client: TestClient, key
     assert created.headers["etag"] != etag
     second = client.get(_leds_url(venue), headers=keys.viewer)
     assert second.headers["etag"] == created.headers["etag"]
-    assert client.get(f"/v1/venues/{venue['id']}", headers=keys.viewer).json()["map_version"] == second.json()["map_version"]
+    assert (
+        client.get(f"/v1/venues/{venue['id']}", headers=keys.viewer).json()["map_version"]
+        == second.json()["map_version"]
+    )
 
-    not_modified = client.get(_leds_url(venue), headers={**keys.viewer, "If-None-Match": second.headers["etag"]})
+    not_modified = client.get(
+        _leds_url(venue), headers={**keys.viewer, "If-None-Match": second.headers["etag"]}
+    )
     assert not_modified.status_code == 304
 
 
 def test_patch_and_delete_one_led(client: TestClient, keys: Keys, venue: dict) -> None:
     led_id = client.get(_leds_url(venue), headers=keys.viewer).json()["leds"][0]["id"]
-    patched = client.patch(f"{_leds_url(venue)}/{led_id}", json={"x_m": 0.5, "tx_power_w": 5.0}, headers=keys.admin)
+    patched = client.patch(
+        f"{_leds_url(venue)}/{led_id}", json={"x_m": 0.5, "tx_power_w": 5.0}, headers=keys.admin
+    )
     assert patched.status_code == 200, patched.text
     assert patched.json()["x_m"] == 0.5 and patched.json()["tx_power_w"] == 5.0
     cleared = client.patch(f"{_leds_url(venue)}/{led_id}", json={"tx_power_w": None}, headers=keys.admin)
@@ -43,14 +50,20 @@ def test_patch_and_delete_one_led(client: TestClient, keys: Keys, venue: dict) -
     assert len(client.get(_leds_url(venue), headers=keys.viewer).json()["leds"]) == 1
 
 
-def test_led_outside_the_venue_is_422_and_changes_nothing(client: TestClient, keys: Keys, venue: dict) -> None:
+def test_led_outside_the_venue_is_422_and_changes_nothing(
+    client: TestClient, keys: Keys, venue: dict
+) -> None:
     before = snapshot(client, keys, venue["id"])
-    assert_problem(client.post(_leds_url(venue), json=led(3.5, 1.0, 7), headers=keys.admin), 422, "outside venue")
+    assert_problem(
+        client.post(_leds_url(venue), json=led(3.5, 1.0, 7), headers=keys.admin), 422, "outside venue"
+    )
     assert_problem(client.post(_leds_url(venue), json=led(1.0, 1.0, 7, z_m=2.7), headers=keys.admin), 422)
     led_id = before[2]["leds"][0]["id"]
     assert_problem(client.patch(f"{_leds_url(venue)}/{led_id}", json={"y_m": -0.1}, headers=keys.admin), 422)
     bulk = client.put(
-        _leds_url(venue), json={"leds": [led(1, 1, 1), led(9, 1, 2)]}, headers={**keys.admin, "If-Match": before[0]}
+        _leds_url(venue),
+        json={"leds": [led(1, 1, 1), led(9, 1, 2)]},
+        headers={**keys.admin, "If-Match": before[0]},
     )
     problem = assert_problem(bulk, 422, "LED #2")
     assert problem["errors"][0]["index"] == 1
@@ -59,27 +72,43 @@ def test_led_outside_the_venue_is_422_and_changes_nothing(client: TestClient, ke
 
 def test_duplicate_beacon_is_409_and_changes_nothing(client: TestClient, keys: Keys, venue: dict) -> None:
     before = snapshot(client, keys, venue["id"])
-    assert_problem(client.post(_leds_url(venue), json=led(2.0, 2.0, 5), headers=keys.admin), 409, "beacon manchester 5")
+    assert_problem(
+        client.post(_leds_url(venue), json=led(2.0, 2.0, 5), headers=keys.admin), 409, "beacon manchester 5"
+    )
     led_id = before[2]["leds"][0]["id"]
     assert_problem(
-        client.patch(f"{_leds_url(venue)}/{led_id}", json={"beacon": {"scheme": "manchester", "value": 5}}, headers=keys.admin),
+        client.patch(
+            f"{_leds_url(venue)}/{led_id}",
+            json={"beacon": {"scheme": "manchester", "value": 5}},
+            headers=keys.admin,
+        ),
         409,
     )
     bulk = client.put(
-        _leds_url(venue), json={"leds": [led(1, 1, 3), led(2, 2, 3)]}, headers={**keys.admin, "If-Match": before[0]}
+        _leds_url(venue),
+        json={"leds": [led(1, 1, 3), led(2, 2, 3)]},
+        headers={**keys.admin, "If-Match": before[0]},
     )
     assert_problem(bulk, 409, "LED #2")
     assert snapshot(client, keys, venue["id"]) == before
     # the same value under another scheme is a different beacon
     tone = client.post(
-        _leds_url(venue), json={**led(2.0, 2.0, 0), "beacon": {"scheme": "tone", "value": 2000}}, headers=keys.admin
+        _leds_url(venue),
+        json={**led(2.0, 2.0, 0), "beacon": {"scheme": "tone", "value": 2000}},
+        headers=keys.admin,
     )
     assert tone.status_code == 201
 
 
 def test_beacon_values_are_checked_per_scheme(client: TestClient, keys: Keys, venue: dict) -> None:
-    for beacon in ({"scheme": "manchester", "value": 256}, {"scheme": "tone", "value": 5}, {"scheme": "morse", "value": 1}):
-        assert_problem(client.post(_leds_url(venue), json={**led(1, 1, 0), "beacon": beacon}, headers=keys.admin), 422)
+    for beacon in (
+        {"scheme": "manchester", "value": 256},
+        {"scheme": "tone", "value": 5},
+        {"scheme": "morse", "value": 1},
+    ):
+        assert_problem(
+            client.post(_leds_url(venue), json={**led(1, 1, 0), "beacon": beacon}, headers=keys.admin), 422
+        )
 
 
 def test_stale_if_match_is_412_and_changes_nothing(client: TestClient, keys: Keys, venue: dict) -> None:
@@ -91,15 +120,25 @@ def test_stale_if_match_is_412_and_changes_nothing(client: TestClient, keys: Key
     second = client.put(_leds_url(venue), json=[led(2, 2, 2)], headers={**keys.admin, "If-Match": before[0]})
     problem = assert_problem(second, 412, "GET it again")
     assert problem["current_version"] == after_first[2]["map_version"]
-    assert_problem(client.post(_leds_url(venue), json=led(2, 2, 2), headers={**keys.admin, "If-Match": before[0]}), 412)
-    assert_problem(client.delete(f"{_leds_url(venue)}/{after_first[2]['leds'][0]['id']}", headers={**keys.admin, "If-Match": before[0]}), 412)
+    assert_problem(
+        client.post(_leds_url(venue), json=led(2, 2, 2), headers={**keys.admin, "If-Match": before[0]}), 412
+    )
+    assert_problem(
+        client.delete(
+            f"{_leds_url(venue)}/{after_first[2]['leds'][0]['id']}",
+            headers={**keys.admin, "If-Match": before[0]},
+        ),
+        412,
+    )
     assert snapshot(client, keys, venue["id"]) == after_first
 
 
 def test_whole_map_replacement_needs_if_match(client: TestClient, keys: Keys, venue: dict) -> None:
     before = snapshot(client, keys, venue["id"])
     assert_problem(client.put(_leds_url(venue), json=[led(1, 1, 1)], headers=keys.admin), 428, "If-Match")
-    assert_problem(client.put(_leds_url(venue), json=[led(1, 1, 1)], headers={**keys.admin, "If-Match": "v7"}), 422)
+    assert_problem(
+        client.put(_leds_url(venue), json=[led(1, 1, 1)], headers={**keys.admin, "If-Match": "v7"}), 422
+    )
     assert snapshot(client, keys, venue["id"]) == before
 
 
@@ -126,13 +165,17 @@ def test_csv_export_import_round_trip(client: TestClient, keys: Keys, venue: dic
     )
     assert reimported.status_code == 200, reimported.text
     after = reimported.json()["leds"]
-    strip = lambda rows: [{k: v for k, v in r.items() if k not in ("id", "created_at", "updated_at")} for r in rows]  # noqa: E731
+    strip = lambda rows: [
+        {k: v for k, v in r.items() if k not in ("id", "created_at", "updated_at")} for r in rows
+    ]
     assert strip(after) == strip(before)
 
 
 def test_csv_with_defaults_and_semicolons(client: TestClient, keys: Keys, venue: dict) -> None:
     body = "x_m;y_m;z_m;diameter_m;beacon_value\n0.5;0.5;2.65;0.2;11\n1.5;0.5;2.65;0.2;12\n"
-    response = client.put(_leds_url(venue), content=body, headers={**keys.admin, "content-type": "text/csv", "If-Match": "*"})
+    response = client.put(
+        _leds_url(venue), content=body, headers={**keys.admin, "content-type": "text/csv", "If-Match": "*"}
+    )
     assert response.status_code == 200, response.text
     assert [l["beacon"] for l in response.json()["leds"]] == [
         {"scheme": "manchester", "value": 11},
@@ -140,7 +183,9 @@ def test_csv_with_defaults_and_semicolons(client: TestClient, keys: Keys, venue:
     ]
 
 
-def test_broken_csv_is_422_with_line_numbers_and_changes_nothing(client: TestClient, keys: Keys, venue: dict) -> None:
+def test_broken_csv_is_422_with_line_numbers_and_changes_nothing(
+    client: TestClient, keys: Keys, venue: dict
+) -> None:
     before = snapshot(client, keys, venue["id"])
     headers = {**keys.admin, "content-type": "text/csv", "If-Match": before[0]}
     cases = {
@@ -156,9 +201,14 @@ def test_broken_csv_is_422_with_line_numbers_and_changes_nothing(client: TestCli
     for body, expected in cases.items():
         problem = assert_problem(client.put(_leds_url(venue), content=body, headers=headers), 422, expected)
         assert "errors" in problem or expected == "empty"
-    assert_problem(client.put(_leds_url(venue), content=b"\x89PNG\r\n\x1a\n\x00\xff", headers=headers), 422, "UTF-8")
     assert_problem(
-        client.put(_leds_url(venue), content=b"<xml/>", headers={**headers, "content-type": "application/xml"}), 415
+        client.put(_leds_url(venue), content=b"\x89PNG\r\n\x1a\n\x00\xff", headers=headers), 422, "UTF-8"
+    )
+    assert_problem(
+        client.put(
+            _leds_url(venue), content=b"<xml/>", headers={**headers, "content-type": "application/xml"}
+        ),
+        415,
     )
     assert snapshot(client, keys, venue["id"]) == before
 

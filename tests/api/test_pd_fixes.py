@@ -19,7 +19,11 @@ from tests.conftest import Keys
 def room_c(client: TestClient, keys: Keys, database) -> dict[str, Any]:
     with session_scope(make_session_factory(database.engine)) as session:
         load_demo(session, make_keys=False)
-    venue = next(v for v in client.get("/v1/venues", headers=keys.viewer).json()["items"] if v["name"] == "Paper C room")
+    venue = next(
+        v
+        for v in client.get("/v1/venues", headers=keys.viewer).json()["items"]
+        if v["name"] == "Paper C room"
+    )
     leds = client.get(f"/v1/venues/{venue['id']}/leds", headers=keys.viewer).json()["leds"]
     # the demo map lists the corners in the order of paper_c_leds(): (0,0), (3,0), (3,3), (0,3)
     assert [(l["x_m"], l["y_m"]) for l in leds] == [(0, 0), (3, 0), (3, 3), (0, 3)]
@@ -27,7 +31,9 @@ def room_c(client: TestClient, keys: Keys, database) -> dict[str, Any]:
 
 
 def _measure(room: dict, position: tuple[float, float, float], seed: int, snr_db: float = 40.0) -> list[dict]:
-    samples = simulate_powers(np.array([position]), paper_c_leds(), paper_c_receiver(), np.random.default_rng(seed), snr_db=snr_db)
+    samples = simulate_powers(
+        np.array([position]), paper_c_leds(), paper_c_receiver(), np.random.default_rng(seed), snr_db=snr_db
+    )
     return [
         {"led_id": led["id"], "power": float(p), "sigma": float(s)}
         for led, p, s in zip(room["leds"], samples.measured[0], samples.sigmas[0], strict=True)
@@ -36,7 +42,9 @@ def _measure(room: dict, position: tuple[float, float, float], seed: int, snr_db
 
 def lsq_crlb_m(client: TestClient, keys: Keys, room: dict) -> float:
     """The CRLB the service reports for the test point (40 dB)."""
-    fix = _fix(client, keys, room["venue"]["id"], {"measurements": _measure(room, (1.0, 2.0, 0.75), 3)}).json()
+    fix = _fix(
+        client, keys, room["venue"]["id"], {"measurements": _measure(room, (1.0, 2.0, 0.75), 3)}
+    ).json()
     return fix["uncertainty"]["crlb_m"]
 
 
@@ -47,7 +55,12 @@ def _fix(client: TestClient, keys: Keys, venue_id: int, body: dict) -> Any:
 @pytest.mark.parametrize("solver", ["lsq", "trilateration", "immune"])
 def test_pd_fix_from_powers(client: TestClient, keys: Keys, room_c: dict, solver: str) -> None:
     truth = np.array([1.0, 2.0, 0.75])
-    response = _fix(client, keys, room_c["venue"]["id"], {"measurements": _measure(room_c, tuple(truth), 3), "solver": solver, "seed": 4})
+    response = _fix(
+        client,
+        keys,
+        room_c["venue"]["id"],
+        {"measurements": _measure(room_c, tuple(truth), 3), "solver": solver, "seed": 4},
+    )
     assert response.status_code == 200, response.text
     fix = response.json()
     assert fix["modality"] == "pd" and fix["method"] == solver
@@ -64,7 +77,10 @@ def test_pd_fix_from_powers(client: TestClient, keys: Keys, room_c: dict, solver
 def test_known_height_and_beacons(client: TestClient, keys: Keys, room_c: dict) -> None:
     truth = np.array([2.2, 0.8, 1.5])
     measurements = _measure(room_c, tuple(truth), 5)
-    by_beacon = [{"beacon": led["beacon"], "power": m["power"], "sigma": m["sigma"]} for led, m in zip(room_c["leds"], measurements, strict=True)]
+    by_beacon = [
+        {"beacon": led["beacon"], "power": m["power"], "sigma": m["sigma"]}
+        for led, m in zip(room_c["leds"], measurements, strict=True)
+    ]
     fix = _fix(client, keys, room_c["venue"]["id"], {"measurements": by_beacon, "known_height_m": 1.5}).json()
     assert fix["position"]["z_m"] == pytest.approx(1.5)
     assert np.hypot(fix["position"]["x_m"] - 2.2, fix["position"]["y_m"] - 0.8) < 0.03
@@ -96,17 +112,25 @@ def test_bad_pd_input_is_4xx(client: TestClient, keys: Keys, room_c: dict) -> No
     venue_id = room_c["venue"]["id"]
     good = _measure(room_c, (1.0, 1.0, 1.0), 10)
     assert_problem(_fix(client, keys, venue_id, {"measurements": [{**good[0], "power": -1}] + good[1:]}), 422)
-    assert_problem(_fix(client, keys, venue_id, {"measurements": [{**good[0], "led_id": 9999}] + good[1:]}), 404, "9999")
+    assert_problem(
+        _fix(client, keys, venue_id, {"measurements": [{**good[0], "led_id": 9999}] + good[1:]}), 404, "9999"
+    )
     assert_problem(_fix(client, keys, venue_id, {"measurements": [good[0], good[0], good[1]]}), 422, "twice")
     assert_problem(_fix(client, keys, venue_id, {}), 422)
     assert_problem(_fix(client, keys, venue_id, {"measurements": good, "solver": "oracle"}), 422)
-    nan = '{"measurements": [{"led_id": %d, "power": NaN}]}' % good[0]["led_id"]
-    response = client.post(f"/v1/venues/{venue_id}/fixes/pd", content=nan, headers={**keys.device, "content-type": "application/json"})
+    nan = f'{{"measurements": [{{"led_id": {good[0]["led_id"]}, "power": NaN}}]}}'
+    response = client.post(
+        f"/v1/venues/{venue_id}/fixes/pd",
+        content=nan,
+        headers={**keys.device, "content-type": "application/json"},
+    )
     assert_problem(response, 422)
     assert_problem(_fix(client, keys, venue_id, {"measurements": good, "known_height_m": 9}), 422, "height")
 
 
-def test_calibration_recovers_gain_and_order_and_stores_them(client: TestClient, keys: Keys, room_c: dict) -> None:
+def test_calibration_recovers_gain_and_order_and_stores_them(
+    client: TestClient, keys: Keys, room_c: dict
+) -> None:
     rng = np.random.default_rng(21)
     positions = np.array([[x, y, z] for x in (0.5, 1.5, 2.5) for y in (0.5, 1.5, 2.5) for z in (0.5, 1.5)])
     samples = simulate_powers(positions, paper_c_leds(), paper_c_receiver(), rng, snr_db=40.0)
@@ -117,21 +141,36 @@ def test_calibration_recovers_gain_and_order_and_stores_them(client: TestClient,
     ]  # fmt: skip
     venue_id = room_c["venue"]["id"]
     before = snapshot(client, keys, venue_id)
-    dry = client.post(f"/v1/venues/{venue_id}/leds/calibrate", json={"survey": survey, "apply": False}, headers=keys.admin)
+    dry = client.post(
+        f"/v1/venues/{venue_id}/leds/calibrate", json={"survey": survey, "apply": False}, headers=keys.admin
+    )
     assert dry.status_code == 200, dry.text
     assert dry.json()["stored"] is False and snapshot(client, keys, venue_id) == before
-    result = client.post(f"/v1/venues/{venue_id}/leds/calibrate", json={"survey": survey}, headers=keys.admin).json()
+    result = client.post(
+        f"/v1/venues/{venue_id}/leds/calibrate", json={"survey": survey}, headers=keys.admin
+    ).json()
     assert result["success"] and result["stored"]
     # truth: m = 1 (θ½ = 60°); K = (m + 1) A Pt / (2π) = 2 · 1e-4 · 5 / (2π) W·m²
     k_true = 2 * 1e-4 * 5 / (2 * np.pi)
     for led in result["leds"]:
-        assert led["order_m"] == pytest.approx(1.0, abs=0.05) and led["gain_k"] == pytest.approx(k_true, rel=0.02)
+        assert led["order_m"] == pytest.approx(1.0, abs=0.05) and led["gain_k"] == pytest.approx(
+            k_true, rel=0.02
+        )
     stored = client.get(f"/v1/venues/{venue_id}/leds", headers=keys.viewer).json()
-    assert all(l["calibrated_gain"] is not None for l in stored["leds"]) and stored["map_version"] > before[2]["map_version"]
+    assert (
+        all(l["calibrated_gain"] is not None for l in stored["leds"])
+        and stored["map_version"] > before[2]["map_version"]
+    )
     # a fix with the calibrated map still lands on the truth
     fix = _fix(client, keys, venue_id, {"measurements": _measure(room_c, (1.0, 2.0, 0.75), 3)}).json()
-    assert np.linalg.norm(np.array([fix["position"][k] for k in ("x_m", "y_m", "z_m")]) - [1.0, 2.0, 0.75]) < 0.03
-    assert_problem(client.post(f"/v1/venues/{venue_id}/leds/calibrate", json={"survey": survey[:2]}, headers=keys.admin), 422)
+    assert (
+        np.linalg.norm(np.array([fix["position"][k] for k in ("x_m", "y_m", "z_m")]) - [1.0, 2.0, 0.75])
+        < 0.03
+    )
+    assert_problem(
+        client.post(f"/v1/venues/{venue_id}/leds/calibrate", json={"survey": survey[:2]}, headers=keys.admin),
+        422,
+    )
 
 
 def test_two_leds_and_a_known_height_are_enough(client: TestClient, keys: Keys, room_c: dict) -> None:

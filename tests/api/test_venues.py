@@ -31,14 +31,20 @@ def test_create_read_update_delete_venue(client: TestClient, keys: Keys) -> None
 
 def test_list_venues_pages(client: TestClient, keys: Keys) -> None:
     for i in range(5):
-        client.post("/v1/venues", json={"name": f"v{i}", "size_x_m": 1, "size_y_m": 1, "size_z_m": 1}, headers=keys.admin)
+        client.post(
+            "/v1/venues",
+            json={"name": f"v{i}", "size_x_m": 1, "size_y_m": 1, "size_z_m": 1},
+            headers=keys.admin,
+        )
     page = client.get("/v1/venues?limit=2&offset=2", headers=keys.viewer).json()
     assert [v["name"] for v in page["items"]] == ["v2", "v3"] and page["total"] == 5
     assert_problem(client.get("/v1/venues?limit=0", headers=keys.viewer), 422)
 
 
 def test_duplicate_venue_name_is_409(client: TestClient, keys: Keys, venue: dict) -> None:
-    response = client.post("/v1/venues", json={"name": "lab", "size_x_m": 1, "size_y_m": 1, "size_z_m": 1}, headers=keys.admin)
+    response = client.post(
+        "/v1/venues", json={"name": "lab", "size_x_m": 1, "size_y_m": 1, "size_z_m": 1}, headers=keys.admin
+    )
     assert_problem(response, 409, "already exists")
     assert client.get("/v1/venues", headers=keys.viewer).json()["total"] == 1
 
@@ -58,10 +64,15 @@ def test_wrong_types_are_422_and_store_nothing(client: TestClient, keys: Keys) -
     # NaN is not JSON, but Python clients can send it: refuse it explicitly
     raw = b'{"name": "x", "size_x_m": NaN, "size_y_m": 1, "size_z_m": 1}'
     assert_problem(
-        client.post("/v1/venues", content=raw, headers={**keys.admin, "content-type": "application/json"}), 422
+        client.post("/v1/venues", content=raw, headers={**keys.admin, "content-type": "application/json"}),
+        422,
     )
     assert_problem(
-        client.post("/v1/venues", content=b"\xff\xfe garbage", headers={**keys.admin, "content-type": "application/json"}),
+        client.post(
+            "/v1/venues",
+            content=b"\xff\xfe garbage",
+            headers={**keys.admin, "content-type": "application/json"},
+        ),
         422,
     )
     assert client.get("/v1/venues", headers=keys.viewer).json()["total"] == 0
@@ -96,14 +107,23 @@ def test_delete_venue_cascades_to_leds(client: TestClient, keys: Keys, venue: di
     with database.engine.connect() as connection:
         assert connection.scalar(select(func.count(Led.id))) == 0
     # the same name can be used again
-    again = client.post("/v1/venues", json={"name": "lab", "size_x_m": 1, "size_y_m": 1, "size_z_m": 1}, headers=keys.admin)
+    again = client.post(
+        "/v1/venues", json={"name": "lab", "size_x_m": 1, "size_y_m": 1, "size_z_m": 1}, headers=keys.admin
+    )
     assert again.status_code == 201
-    assert client.put(
-        f"/v1/venues/{again.json()['id']}/leds", json=[led(0.5, 0.5, 1, z_m=1.0)], headers={**keys.admin, "If-Match": "*"}
-    ).status_code == 200
+    assert (
+        client.put(
+            f"/v1/venues/{again.json()['id']}/leds",
+            json=[led(0.5, 0.5, 1, z_m=1.0)],
+            headers={**keys.admin, "If-Match": "*"},
+        ).status_code
+        == 200
+    )
 
 
-def test_delete_venue_cascades_to_its_path_graph(client: TestClient, keys: Keys, venue: dict, database) -> None:
+def test_delete_venue_cascades_to_its_path_graph(
+    client: TestClient, keys: Keys, venue: dict, database
+) -> None:
     from sqlalchemy import func, select
 
     from app.persistence.models import PathEdge, PathGraph, PathNode
@@ -117,5 +137,7 @@ def test_delete_venue_cascades_to_its_path_graph(client: TestClient, keys: Keys,
         session.commit()
     assert client.delete(f"/v1/venues/{venue['id']}", headers=keys.admin).status_code == 204
     with database.engine.connect() as connection:
-        counts = [connection.scalar(select(func.count()).select_from(t)) for t in (PathGraph, PathNode, PathEdge)]
+        counts = [
+            connection.scalar(select(func.count()).select_from(t)) for t in (PathGraph, PathNode, PathEdge)
+        ]
     assert counts == [0, 0, 0]

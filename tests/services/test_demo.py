@@ -19,7 +19,9 @@ def test_demo_loads_three_venues_and_keys_that_work(database: Database, client: 
 
     room_a = by_name["Paper A room"]
     assert (room_a["size_x_m"], room_a["size_y_m"], room_a["size_z_m"]) == (3.2, 3.0, 2.65)
-    leds_a = client.get(f"/v1/venues/{room_a['id']}/leds", headers={"X-API-Key": result.keys["viewer"]}).json()["leds"]
+    leds_a = client.get(
+        f"/v1/venues/{room_a['id']}/leds", headers={"X-API-Key": result.keys["viewer"]}
+    ).json()["leds"]
     assert len(leds_a) == 9 and all(l["diameter_m"] == 0.2 for l in leds_a)
     xs, ys = {l["x_m"] for l in leds_a}, {l["y_m"] for l in leds_a}
     assert {0.465, 1.484} <= xs and 1.578 in ys and len(xs) == 3 and len(ys) == 3
@@ -27,13 +29,17 @@ def test_demo_loads_three_venues_and_keys_that_work(database: Database, client: 
     assert (led5["x_m"], led5["y_m"]) == (1.484, 1.578)
 
     corridor = by_name["Paper B corridor"]
-    leds_b = client.get(f"/v1/venues/{corridor['id']}/leds", headers={"X-API-Key": result.keys["viewer"]}).json()["leds"]
+    leds_b = client.get(
+        f"/v1/venues/{corridor['id']}/leds", headers={"X-API-Key": result.keys["viewer"]}
+    ).json()["leds"]
     assert all(l["z_m"] == 3.1 and l["diameter_m"] == 0.07 for l in leds_b)
     pairs = sorted(l["x_m"] for l in leds_b)
     assert abs((pairs[1] - pairs[0]) - 0.6) < 1e-9
 
     room_c = by_name["Paper C room"]
-    leds_c = client.get(f"/v1/venues/{room_c['id']}/leds", headers={"X-API-Key": result.keys["viewer"]}).json()["leds"]
+    leds_c = client.get(
+        f"/v1/venues/{room_c['id']}/leds", headers={"X-API-Key": result.keys["viewer"]}
+    ).json()["leds"]
     assert {(l["x_m"], l["y_m"], l["z_m"]) for l in leds_c} == {(0, 0, 4), (3, 0, 4), (3, 3, 4), (0, 3, 4)}
     assert all(l["tx_power_w"] == 5.0 and l["half_power_angle_deg"] == 60.0 for l in leds_c)
     assert sorted(l["cdma_code_index"] for l in leds_c) == [0, 1, 2, 3]

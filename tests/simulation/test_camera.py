@@ -185,8 +185,8 @@ def test_tone_stripe_period_in_rows(frequency_hz):
     led = SimLed(1, np.array([0.0, 0.0, 1.0]), 0.2, tone_waveform(frequency_hz))
     frame = simulate_frame(cam, [led], R_LOOK_UP, np.zeros(3), options=IDEAL, rng=np.random.default_rng(4))
     truth = frame.leds[0]
-    u = int(round(truth.centre_px[0]))
-    u0, v0, w, h = truth.bbox
+    u = round(truth.centre_px[0])
+    _u0, v0, _w, h = truth.bbox
     column = frame.image[v0 + 3 : v0 + h - 3, u].astype(float)
     mid = 0.5 * (column.max() + column.min())
     # rising crossings of the mid level, interpolated linearly between rows
@@ -207,15 +207,15 @@ def test_paper_a_stripes_follow_the_slot_pattern():
     opts = SimOptions.ideal()
     frame = simulate_frame(cam, [led], R_LOOK_UP, np.zeros(3), options=opts, rng=np.random.default_rng(9))
     truth = frame.leds[0]
-    u = int(round(truth.centre_px[0]))
-    u0, v0, width, h = truth.bbox
+    u = round(truth.centre_px[0])
+    _u0, v0, _width, h = truth.bbox
     rows = np.arange(v0 + 3, v0 + h - 3)
     t_rows = truth.phase_s + rows * cam.row_time_s
     expected = opts.ambient_dn + opts.led_peak_dn * w.mean_level(t_rows, t_rows + cam.exposure_s)
     # ±0.5 DN rounding, ±0.5 DN for the coverage of the centre column (fully covered there)
     np.testing.assert_allclose(frame.image[rows, u], expected, atol=1.0)
     # the header (5 slots × 80 µs / 25 µs = 16 rows) is the widest bright run at half contrast
-    bright = frame.image[v0:v0 + h, u].astype(float) > opts.ambient_dn + opts.led_peak_dn / 2
+    bright = frame.image[v0 : v0 + h, u].astype(float) > opts.ambient_dn + opts.led_peak_dn / 2
     runs = np.diff(np.flatnonzero(np.diff(np.concatenate([[0], bright.astype(int), [0]]))))[::2]
     # the first data bit is 1 here, so the header run is 6 slots = 19.2 rows (Paper A note); ±1 row
     assert runs.max() == pytest.approx(6 * 80e-6 / cam.row_time_s, abs=1.0)
@@ -241,15 +241,15 @@ def test_background_noise_statistics():
 def test_bloom_brightens_dark_stripes_next_to_saturated_ones():
     cam = hd_camera()
     led = SimLed(1, np.array([0.0, 0.0, 1.0]), 0.2, tone_waveform(2_000.0))
-    base = dict(noise=False, optical_blur_sigma_px=0.0, led_peak_dn=600.0, ambient_dn=10.0)
+    base = {"noise": False, "optical_blur_sigma_px": 0.0, "led_peak_dn": 600.0, "ambient_dn": 10.0}
     dry_opts = SimOptions(bloom_spill_fraction=0.0, **base)
     wet_opts = SimOptions(bloom_spill_fraction=0.2, **base)
     dry = simulate_frame(cam, [led], R_LOOK_UP, np.zeros(3), options=dry_opts, rng=np.random.default_rng(1))
     wet = simulate_frame(cam, [led], R_LOOK_UP, np.zeros(3), options=wet_opts, rng=np.random.default_rng(1))
     truth = dry.leds[0]
-    u0, v0, w, h = truth.bbox
-    col_dry = dry.image[v0:v0 + h, int(round(truth.centre_px[0]))].astype(int)
-    col_wet = wet.image[v0:v0 + h, int(round(truth.centre_px[0]))].astype(int)
+    _u0, v0, _w, h = truth.bbox
+    col_dry = dry.image[v0 : v0 + h, round(truth.centre_px[0])].astype(int)
+    col_wet = wet.image[v0 : v0 + h, round(truth.centre_px[0])].astype(int)
     assert col_dry.max() == 255  # the on-stripes saturate (600 DN expected)
     # bloom only adds charge, and it does so in the unsaturated rows beside saturated ones
     assert np.all(col_wet >= col_dry)
@@ -259,8 +259,7 @@ def test_bloom_brightens_dark_stripes_next_to_saturated_ones():
 def test_determinism_for_a_seed():
     cam = hd_camera()
     leds = [
-        SimLed(i, np.array([0.3 * i, 0.1, 2.65]), 0.2, paper_a_waveform(i), "manchester", i)
-        for i in range(3)
+        SimLed(i, np.array([0.3 * i, 0.1, 2.65]), 0.2, paper_a_waveform(i), "manchester", i) for i in range(3)
     ]
     t = np.array([0.3, 0.1, 1.2])
     opts = SimOptions(camera_angular_velocity_cam_rad_s=(0.2, 0.1, 0.0), jpeg_quality=90)

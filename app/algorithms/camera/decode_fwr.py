@@ -51,7 +51,12 @@ import numpy as np
 
 from app.algorithms.beacons import manchester
 from app.algorithms.camera.results import BeaconReading, LedBlob
-from app.algorithms.camera.stripes import complete_runs, cyclic_runs_from_slots, middle_line_profile, run_lengths
+from app.algorithms.camera.stripes import (
+    complete_runs,
+    cyclic_runs_from_slots,
+    middle_line_profile,
+    run_lengths,
+)
 
 SCHEME = "manchester"
 
@@ -213,7 +218,9 @@ def _decode_between_headers(classes: list[str], first: int, second: int) -> Beac
     period = np.asarray([1] * manchester.HEADER_SLOTS + slots, dtype=np.int8)
     value = manchester.paper_a_decode_slots(period)
     if value is None:
-        return BeaconReading(SCHEME, None, 0.0, "stripes between the headers are not a valid Manchester period")
+        return BeaconReading(
+            SCHEME, None, 0.0, "stripes between the headers are not a valid Manchester period"
+        )
     return BeaconReading(SCHEME, value, 1.0)
 
 

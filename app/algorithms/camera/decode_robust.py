@@ -116,8 +116,9 @@ def _pearson_rows(templates: FloatArray, profile_c: FloatArray, profile_norm: fl
     return np.where(var > _FLAT_VAR_PER_ROW * n, r, -1.0)
 
 
-def _mean_levels(slots: NDArray[np.int8], slot_time_s: float, t0_s: FloatArray,
-                 t1_s: FloatArray) -> FloatArray:
+def _mean_levels(
+    slots: NDArray[np.int8], slot_time_s: float, t0_s: FloatArray, t1_s: FloatArray
+) -> FloatArray:
     """Exact mean level of several slot patterns over the windows ``[t0_s, t1_s]``.
 
     The closed form of :meth:`BeaconWaveform.mean_level` (physics-reference §1.1) vectorised over
@@ -182,8 +183,9 @@ def _box_knots(slots_key: bytes, slot_time_s: float, exposure_s: float) -> tuple
     return t, g
 
 
-def _box_levels(slots: NDArray[np.int8], slot_time_s: float, exposure_s: float,
-                t0_s: FloatArray) -> FloatArray:
+def _box_levels(
+    slots: NDArray[np.int8], slot_time_s: float, exposure_s: float, t0_s: FloatArray
+) -> FloatArray:
     """Mean level of one pattern over [t0, t0 + E] (any shape): linear interpolation between exact knots."""
     if exposure_s <= 0.0:
         # instantaneous samples: the level is a step function, no knots to interpolate between
@@ -244,9 +246,9 @@ def _coarse_grid(slot_time_s: float, row_time_s: float) -> tuple[float, float, i
     """
     step_s = min(slot_time_s, row_time_s) / 4.0
     ratio = row_time_s / step_s
-    m_steps = int(round(ratio))
+    m_steps = round(ratio)
     if abs(ratio - m_steps) > 1e-9 * ratio:
-        m_steps = int(math.ceil(ratio))
+        m_steps = math.ceil(ratio)
     return step_s, row_time_s / m_steps, m_steps
 
 
@@ -273,8 +275,14 @@ def _stride_cumsum(g: FloatArray, m_steps: int) -> FloatArray:
 
 
 @lru_cache(maxsize=_BANK_CACHE_SIZE)
-def _coarse_bank(group: tuple[tuple[str, int], ...], id_bits: int, slot_time_s: float, row_time_s: float,
-                 exposure_s: float, nfft: int) -> _Bank:
+def _coarse_bank(
+    group: tuple[tuple[str, int], ...],
+    id_bits: int,
+    slot_time_s: float,
+    row_time_s: float,
+    exposure_s: float,
+    nfft: int,
+) -> _Bank:
     """Cached coarse templates G[i] = g(i·δ_c), i < nfft, of every entry of ``group`` (same scheme)."""
     slots = np.stack([_slots_for(sc, v, id_bits) for sc, v in group])
     _, step_c, m_steps = _coarse_grid(slot_time_s, row_time_s)
@@ -284,8 +292,14 @@ def _coarse_bank(group: tuple[tuple[str, int], ...], id_bits: int, slot_time_s: 
     g = _mean_levels(slots, slot_time_s, t0, t0 + exposure_s)
     # Pearson is offset-invariant: centring G keeps the energy sums free of cancellation
     g -= g.mean(axis=1, keepdims=True)
-    bank = _Bank(phases, scipy.fft.rfft(g, axis=1), scipy.fft.rfft(g * g, axis=1), _stride_cumsum(g, m_steps),
-                 _stride_cumsum(g * g, m_steps), slots)
+    bank = _Bank(
+        phases,
+        scipy.fft.rfft(g, axis=1),
+        scipy.fft.rfft(g * g, axis=1),
+        _stride_cumsum(g, m_steps),
+        _stride_cumsum(g * g, m_steps),
+        slots,
+    )
     for arr in (bank.phases_s, bank.spec_g, bank.spec_g2, bank.cum_g, bank.cum_g2, bank.slots):
         arr.setflags(write=False)
     return bank
@@ -293,16 +307,23 @@ def _coarse_bank(group: tuple[tuple[str, int], ...], id_bits: int, slot_time_s: 
 
 def _fft_size(n: int) -> int:
     """Smallest of 2^k, 1.25·2^k, 1.5·2^k (k ≥ 4) that is ≥ n: fast lengths, few distinct cached banks."""
-    base = 1 << max(4, int(math.ceil(math.log2(max(n, 1)))) - 1)
+    base = 1 << max(4, math.ceil(math.log2(max(n, 1))) - 1)
     for size in (base, base * 5 // 4, base * 3 // 2, 2 * base):
         if size >= n:
             return size
     return 2 * base
 
 
-def _coarse_scores(group: tuple[tuple[str, int], ...], id_bits: int, slot_time_s: float, row_time_s: float,
-                   exposure_s: float, row_idx: NDArray[np.intp], pc: FloatArray,
-                   pn: float) -> tuple[FloatArray, FloatArray, NDArray[np.int8]]:
+def _coarse_scores(
+    group: tuple[tuple[str, int], ...],
+    id_bits: int,
+    slot_time_s: float,
+    row_time_s: float,
+    exposure_s: float,
+    row_idx: NDArray[np.intp],
+    pc: FloatArray,
+    pn: float,
+) -> tuple[FloatArray, FloatArray, NDArray[np.int8]]:
     """Pearson correlation of each entry of ``group`` at every coarse phase: (scores (m, N), phases, slots).
 
     ``row_idx`` are the profile's rows relative to the first (0 … r_max, increasing).
@@ -349,16 +370,25 @@ def _fine_offsets(half_width_s: float, n_fine: int) -> FloatArray:
     return offsets
 
 
-def _fine_windows(phases_s: FloatArray, half_width_s: float, n_fine: int, rows: FloatArray,
-                  row_time_s: float) -> tuple[FloatArray, FloatArray]:
+def _fine_windows(
+    phases_s: FloatArray, half_width_s: float, n_fine: int, rows: FloatArray, row_time_s: float
+) -> tuple[FloatArray, FloatArray]:
     """Phase grids φ ± half width (n_fine points) and their row start times t_k = φ + k·t_row."""
     fine = np.asarray(phases_s, dtype=np.float64)[:, None] + _fine_offsets(half_width_s, n_fine)
     return fine, fine[..., None] + rows * row_time_s
 
 
-def _refine(slots: NDArray[np.int8], slot_time_s: float, phases_s: FloatArray, step_s: float,
-            rows: FloatArray, row_time_s: float, exposures_s: tuple[float, ...], pc: FloatArray,
-            pn: float) -> list[tuple[float, float, float]]:
+def _refine(
+    slots: NDArray[np.int8],
+    slot_time_s: float,
+    phases_s: FloatArray,
+    step_s: float,
+    rows: FloatArray,
+    row_time_s: float,
+    exposures_s: tuple[float, ...],
+    pc: FloatArray,
+    pn: float,
+) -> list[tuple[float, float, float]]:
     """Finer phase grid (± 1 coarse step, step/8) over the exposure candidates: (score, phase, exposure) each.
 
     ``slots`` (m, L) and ``phases_s`` (m,) are the candidates; the first exposure, then the first phase,
@@ -387,8 +417,13 @@ def _refine(slots: NDArray[np.int8], slot_time_s: float, phases_s: FloatArray, s
     return out
 
 
-def _check_inputs(row_time_s: float, slot_time_s: float, exposure_s: float | None,
-                  codebook: Collection[tuple[str, int]], id_bits: int) -> list[tuple[str, int]]:
+def _check_inputs(
+    row_time_s: float,
+    slot_time_s: float,
+    exposure_s: float | None,
+    codebook: Collection[tuple[str, int]],
+    id_bits: int,
+) -> list[tuple[str, int]]:
     for name, val in (("row_time_s", row_time_s), ("slot_time_s", slot_time_s)):
         if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
             raise ValueError(f"{name} must be a positive finite number, got {val!r}")
@@ -412,7 +447,9 @@ def _check_inputs(row_time_s: float, slot_time_s: float, exposure_s: float | Non
         if scheme == "manchester" and not 0 <= value <= 255:
             raise ValueError(f"codebook manchester id must be within 0–255, got {value}")
         if scheme == "manchester_ext" and not 0 <= value <= manchester.extended_max_id(id_bits):
-            raise ValueError(f"codebook manchester_ext id must be within 0–{manchester.extended_max_id(id_bits)}")
+            raise ValueError(
+                f"codebook manchester_ext id must be within 0–{manchester.extended_max_id(id_bits)}"
+            )
         if scheme == "tone" and value <= 0:
             raise ValueError(f"codebook tone frequency must be positive, got {value}")
         entries.append((scheme, value))
@@ -493,22 +530,37 @@ def decode_robust(
     man = [(s, v) for s, v in entries if s != "tone"]
     tones = [v for s, v in entries if s == "tone"]
     if man:
-        readings.append(_decode_manchester(man, rows, pc, pn, row_time_s, slot_time_s, exposure_s, id_bits,
-                                           min_score, min_margin))
+        readings.append(
+            _decode_manchester(
+                man, rows, pc, pn, row_time_s, slot_time_s, exposure_s, id_bits, min_score, min_margin
+            )
+        )
     if tones:
-        readings.append(_decode_tone(tones, rows, profile, pc, pn, row_time_s, exposure_s, tone_tolerance,
-                                     min_score))
+        readings.append(
+            _decode_tone(tones, rows, profile, pc, pn, row_time_s, exposure_s, tone_tolerance, min_score)
+        )
     decoded = [r for r in readings if r.value is not None]
     if decoded:
         return max(decoded, key=lambda r: r.confidence)
     return max(readings, key=lambda r: r.confidence)
 
 
-def _decode_manchester(entries: list[tuple[str, int]], rows: FloatArray, pc: FloatArray, pn: float,
-                       row_time_s: float, slot_time_s: float, exposure_s: float | None, id_bits: int,
-                       min_score: float, min_margin: float) -> BeaconReading:
+def _decode_manchester(
+    entries: list[tuple[str, int]],
+    rows: FloatArray,
+    pc: FloatArray,
+    pn: float,
+    row_time_s: float,
+    slot_time_s: float,
+    exposure_s: float | None,
+    id_bits: int,
+    min_score: float,
+    min_margin: float,
+) -> BeaconReading:
     e0 = exposure_s if exposure_s is not None else 1.25 * slot_time_s
-    exposures = (exposure_s,) if exposure_s is not None else tuple(k * slot_time_s for k in EXPOSURE_GRID_SLOTS)
+    exposures = (
+        (exposure_s,) if exposure_s is not None else tuple(k * slot_time_s for k in EXPOSURE_GRID_SLOTS)
+    )
     step_s = min(slot_time_s, row_time_s) / 4.0
     row_idx = rows.astype(np.intp)
     groups = [tuple(e for e in entries if e[0] == sc) for sc in SCHEMES]
@@ -517,11 +569,22 @@ def _decode_manchester(entries: list[tuple[str, int]], rows: FloatArray, pc: Flo
     def rank(e_s: float) -> list[_Match]:
         out = []
         for group in groups:
-            scores, phases, slots = _coarse_scores(group, id_bits, slot_time_s, row_time_s, e_s, row_idx, pc, pn)
+            scores, phases, slots = _coarse_scores(
+                group, id_bits, slot_time_s, row_time_s, e_s, row_idx, pc, pn
+            )
             best = np.argmax(scores, axis=1)
             for i, (scheme, value) in enumerate(group):
-                out.append(_Match(scheme, value, float(scores[i, best[i]]), float(phases[best[i]]), e_s,
-                                  slots[i], slot_time_s))
+                out.append(
+                    _Match(
+                        scheme,
+                        value,
+                        float(scores[i, best[i]]),
+                        float(phases[best[i]]),
+                        e_s,
+                        slots[i],
+                        slot_time_s,
+                    )
+                )
         # ties keep the codebook order (entries are sorted), as a stable sort of the entries would
         order = {e: i for i, e in enumerate(entries)}
         return sorted(out, key=lambda m: (-m.score, order[(m.scheme, m.value)]))
@@ -531,8 +594,17 @@ def _decode_manchester(entries: list[tuple[str, int]], rows: FloatArray, pc: Flo
         out: list[_Match | None] = [None] * len(cands)
         for n_slots in {m.slots.size for m in cands}:
             idx = [i for i, m in enumerate(cands) if m.slots.size == n_slots]
-            res = _refine(np.stack([cands[i].slots for i in idx]), slot_time_s,
-                          np.array([cands[i].phase_s for i in idx]), step_s, rows, row_time_s, exps, pc, pn)
+            res = _refine(
+                np.stack([cands[i].slots for i in idx]),
+                slot_time_s,
+                np.array([cands[i].phase_s for i in idx]),
+                step_s,
+                rows,
+                row_time_s,
+                exps,
+                pc,
+                pn,
+            )
             for i, (sc, ph, e) in zip(idx, res):
                 out[i] = _Match(cands[i].scheme, cands[i].value, sc, ph, e, cands[i].slots, slot_time_s)
         return [m for m in out if m is not None]
@@ -549,12 +621,20 @@ def _decode_manchester(entries: list[tuple[str, int]], rows: FloatArray, pc: Flo
     runner_up = refined[1].score if len(refined) > 1 else -1.0
     margin = best.score - max(runner_up, 0.0) if len(refined) > 1 else best.score
     if best.score < min_score:
-        return BeaconReading(best.scheme, None, max(0.0, best.score) * 0.5,
-                             f"no codebook entry fits the stripes (best correlation {best.score:.2f})")
+        return BeaconReading(
+            best.scheme,
+            None,
+            max(0.0, best.score) * 0.5,
+            f"no codebook entry fits the stripes (best correlation {best.score:.2f})",
+        )
     if len(refined) > 1 and best.score - runner_up < min_margin:
-        return BeaconReading(best.scheme, None, max(0.0, best.score) * 0.5,
-                             f"ambiguous: {best.scheme} {best.value} and {refined[1].value} fit equally "
-                             f"({best.score:.3f} vs {runner_up:.3f})")
+        return BeaconReading(
+            best.scheme,
+            None,
+            max(0.0, best.score) * 0.5,
+            f"ambiguous: {best.scheme} {best.value} and {refined[1].value} fit equally "
+            f"({best.score:.3f} vs {runner_up:.3f})",
+        )
     # step 5: does another bit pattern fit the stripes clearly better than the best entry?
     bits, free_score = _bit_flip_ascent(best, rows, row_time_s, pc, pn, id_bits, step_s)
     if free_score > best.score + min_margin:
@@ -562,24 +642,29 @@ def _decode_manchester(entries: list[tuple[str, int]], rows: FloatArray, pc: Flo
         if tuple(bits) in found:
             # the better-fitting pattern is itself a venue beacon that the ranking had missed
             value = found[tuple(bits)][1]
-            conf = float(np.clip(free_score, 0.0, 1.0) * min(1.0, (free_score - best.score) / (2.0 * min_margin)))
+            conf = float(
+                np.clip(free_score, 0.0, 1.0) * min(1.0, (free_score - best.score) / (2.0 * min_margin))
+            )
             return BeaconReading(best.scheme, value, conf)
         if best.scheme == "manchester":
             other = manchester.bits_to_int(bits)
-            return BeaconReading(best.scheme, None, 0.0,
-                                 f"the lamp sends id {other}, which is not in the venue's codebook")
+            return BeaconReading(
+                best.scheme, None, 0.0, f"the lamp sends id {other}, which is not in the venue's codebook"
+            )
         other_ext = manchester.decode_extended_bits(bits, id_bits=id_bits)
         if other_ext is None:
             return BeaconReading(best.scheme, None, 0.0, "mis-decoded: the best-fitting bits fail the CRC-4")
-        return BeaconReading(best.scheme, None, 0.0,
-                             f"the lamp sends id {other_ext}, which is not in the venue's codebook")
+        return BeaconReading(
+            best.scheme, None, 0.0, f"the lamp sends id {other_ext}, which is not in the venue's codebook"
+        )
     # confidence: correlation × how clearly it wins (saturating at twice the required margin)
     conf = float(np.clip(best.score, 0.0, 1.0) * min(1.0, margin / (2.0 * min_margin)))
     return BeaconReading(best.scheme, best.value, conf)
 
 
-def _bit_flip_ascent(best: _Match, rows: FloatArray, row_time_s: float, pc: FloatArray, pn: float,
-                     id_bits: int, step_s: float) -> tuple[NDArray[np.int8], float]:
+def _bit_flip_ascent(
+    best: _Match, rows: FloatArray, row_time_s: float, pc: FloatArray, pn: float, id_bits: int, step_s: float
+) -> tuple[NDArray[np.int8], float]:
     """Greedy single-bit flips of the payload while the correlation rises: (bits, score).
 
     Each round scores every single flip at once (trials × 5 phases × rows). Flipping bit i swaps its
@@ -618,8 +703,9 @@ def _bit_flip_ascent(best: _Match, rows: FloatArray, row_time_s: float, pc: Floa
     return bits, score
 
 
-def _bit_flip_ascent_instant(scheme: str, bits: NDArray[np.int8], score: float, tau: float, t0: FloatArray,
-                             pc: FloatArray, pn: float) -> tuple[NDArray[np.int8], float]:
+def _bit_flip_ascent_instant(
+    scheme: str, bits: NDArray[np.int8], score: float, tau: float, t0: FloatArray, pc: FloatArray, pn: float
+) -> tuple[NDArray[np.int8], float]:
     """:func:`_bit_flip_ascent` for a zero exposure (instantaneous samples), trials evaluated directly."""
     flip = np.eye(bits.size, dtype=np.int8)
     for _ in range(bits.size):
@@ -633,9 +719,17 @@ def _bit_flip_ascent_instant(scheme: str, bits: NDArray[np.int8], score: float, 
     return bits, score
 
 
-def _decode_tone(freqs: list[int], rows: FloatArray, profile: FloatArray, pc: FloatArray, pn: float,
-                 row_time_s: float, exposure_s: float | None, tolerance: float,
-                 min_score: float) -> BeaconReading:
+def _decode_tone(
+    freqs: list[int],
+    rows: FloatArray,
+    profile: FloatArray,
+    pc: FloatArray,
+    pn: float,
+    row_time_s: float,
+    exposure_s: float | None,
+    tolerance: float,
+    min_score: float,
+) -> BeaconReading:
     span_rows = int(rows[-1] - rows[0]) + 1
     span_s = span_rows * row_time_s
     f_lo = 0.5 * min(freqs)
@@ -663,29 +757,44 @@ def _decode_tone(freqs: list[int], rows: FloatArray, profile: FloatArray, pc: Fl
             # parabolic peak interpolation: offset = (a − c) / (2 (a − 2b + c)) bins
             f_est += 0.5 * (a - c) / denom * df
     if span_s * f_est < 1.5:
-        return BeaconReading("tone", None, 0.0,
-                             f"fewer than 1.5 stripe periods in the blob ({span_s * f_est:.1f})")
+        return BeaconReading(
+            "tone", None, 0.0, f"fewer than 1.5 stripe periods in the blob ({span_s * f_est:.1f})"
+        )
     order = sorted(freqs, key=lambda f: abs(f - f_est))
     nearest = order[0]
     tol_hz = tolerance * nearest
     if abs(nearest - f_est) > tol_hz:
-        return BeaconReading("tone", None, 0.0,
-                             f"stripe frequency {f_est:.0f} Hz matches no codebook tone within {tolerance:.0%}")
+        return BeaconReading(
+            "tone",
+            None,
+            0.0,
+            f"stripe frequency {f_est:.0f} Hz matches no codebook tone within {tolerance:.0%}",
+        )
     if len(order) > 1 and abs(order[1] - f_est) <= tolerance * order[1]:
-        return BeaconReading("tone", None, 0.0,
-                             f"stripe frequency {f_est:.0f} Hz is within tolerance of {nearest} and {order[1]} Hz")
+        return BeaconReading(
+            "tone",
+            None,
+            0.0,
+            f"stripe frequency {f_est:.0f} Hz is within tolerance of {nearest} and {order[1]} Hz",
+        )
     # correlation with the expected square-wave profile at that tone, over all phases
     slots = tone.tone_slots()
     slot_time = tone.tone_slot_time_s(nearest, 2)
     period = slots.size * slot_time
     # unknown exposure: the best of an instantaneous sample and a few box widths (fractions of the period)
-    exps = np.array([exposure_s] if exposure_s is not None else [0.0, 0.1 * period, 0.25 * period, 0.4 * period])
+    exps = np.array(
+        [exposure_s] if exposure_s is not None else [0.0, 0.1 * period, 0.25 * period, 0.4 * period]
+    )
     phases = np.linspace(0.0, period, 32, endpoint=False)
     t0 = (phases[:, None] + rows * row_time_s)[None, None]  # (1, 1, 32, n)
     levels = _mean_levels(slots[None, :], slot_time, t0, t0 + exps[None, :, None, None])
     score = float(_pearson_rows(levels, pc, pn).max())
     if score < min_score:
-        return BeaconReading("tone", None, max(0.0, score) * 0.5,
-                             f"stripes at {f_est:.0f} Hz are not a clean square wave (correlation {score:.2f})")
+        return BeaconReading(
+            "tone",
+            None,
+            max(0.0, score) * 0.5,
+            f"stripes at {f_est:.0f} Hz are not a clean square wave (correlation {score:.2f})",
+        )
     conf = float(np.clip(score, 0.0, 1.0) * (1.0 - abs(nearest - f_est) / tol_hz))
     return BeaconReading("tone", int(nearest), conf)

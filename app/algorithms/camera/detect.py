@@ -74,7 +74,7 @@ def estimate_stripe_gap_px(
     if cols.size == 0:
         return 0
     if cols.size > max_columns:
-        cols = cols[:: int(math.ceil(cols.size / max_columns))]
+        cols = cols[:: math.ceil(cols.size / max_columns)]
     rows = np.flatnonzero(b.any(axis=1))
     sub = b[rows[0] : rows[-1] + 1][:, cols].astype(np.int8)
     # transitions along v: +1 bright→dark (a gap starts), −1 dark→bright (a gap ends)
@@ -99,7 +99,7 @@ def estimate_stripe_gap_px(
     lengths = lengths[(lengths > 0) & (lengths <= max_gap_px)]
     if lengths.size == 0:
         return 0
-    return int(math.ceil(np.percentile(lengths, percentile)))
+    return math.ceil(np.percentile(lengths, percentile))
 
 
 def _close_vertical(binary_u8: NDArray[np.uint8], gap_px: int) -> NDArray[np.uint8]:
@@ -211,7 +211,7 @@ def detect_leds(
         if stripe_gap_px < 0:
             raise ValueError(f"stripe_gap_px must be ≥ 0, got {stripe_gap_px}")
         gap_full = int(stripe_gap_px)
-        gap_small = int(math.ceil(gap_full / f))
+        gap_small = math.ceil(gap_full / f)
     closed_small = _close_vertical(small_bin, (gap_small + 1) // 2 + 1)
     contours, _ = cv2.findContours(closed_small, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
 
@@ -232,7 +232,9 @@ def detect_leds(
         closed = _close_vertical(win_bin, half_gap_full)
         cs, _ = cv2.findContours(closed, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         for contour in cs:
-            blob = _measure(grey, contour, (u0, v0), min_diameter_px, min_circularity, margin_px, min_solidity)
+            blob = _measure(
+                grey, contour, (u0, v0), min_diameter_px, min_circularity, margin_px, min_solidity
+            )
             if blob is None:
                 continue
             area, b = blob

@@ -285,11 +285,11 @@ def solve_dual_legacy(obs_a: LedObservation, obs_b: LedObservation, camera: Came
 
 
 __all__ = [
-    "solve_dual",
-    "solve_dual_legacy",
-    "legacy_candidates",
-    "LegacyCandidate",
     "LEGACY_THRESHOLD_M",
     "METHOD",
     "METHOD_LEGACY",
+    "LegacyCandidate",
+    "legacy_candidates",
+    "solve_dual",
+    "solve_dual_legacy",
 ]

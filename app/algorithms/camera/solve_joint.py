@@ -31,7 +31,9 @@ Method = Literal["pose", "dual", "dual_legacy", "single"]
 METHODS: tuple[str, ...] = ("pose", "dual", "dual_legacy", "single")
 
 
-def rank_by_centrality(observations: Sequence[LedObservation], camera: CameraIntrinsics) -> list[LedObservation]:
+def rank_by_centrality(
+    observations: Sequence[LedObservation], camera: CameraIntrinsics
+) -> list[LedObservation]:
     """Observations sorted by pixel distance of their centre from the principal point (nearest first)."""
     centre = np.array([camera.cx_px, camera.cy_px])
     return sorted(observations, key=lambda o: float(np.hypot(o.u_px - centre[0], o.v_px - centre[1])))
@@ -102,4 +104,4 @@ def solve_camera_fix(
     return solve_single(ranked[0], camera, imu)
 
 
-__all__ = ["solve_camera_fix", "rank_by_centrality", "METHODS", "Method"]
+__all__ = ["METHODS", "Method", "rank_by_centrality", "solve_camera_fix"]

@@ -209,7 +209,9 @@ def _residuals(
         )
         if use_heading and imu.heading_deg is not None:
             # magnetic heading prior: (ψ − ψ_imu)/σ_heading
-            parts.append(np.array([_wrap_rad(params[3] - math.radians(imu.heading_deg))]) / s.heading_sigma_rad)
+            parts.append(
+                np.array([_wrap_rad(params[3] - math.radians(imu.heading_deg))]) / s.heading_sigma_rad
+            )
     return np.concatenate(parts)
 
 
@@ -290,7 +292,9 @@ def _jacobian(params, data, idx, camera, imu, use_heading, s) -> np.ndarray:  # 
     return ((r[1:] - r[0]) / _JAC_STEPS[:, None]).T
 
 
-def _params_from_R_t(R_world_cam: np.ndarray, t_world_cam_m: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:
+def _params_from_R_t(
+    R_world_cam: np.ndarray, t_world_cam_m: np.ndarray, camera: CameraIntrinsics
+) -> np.ndarray:
     # R_world_device = R_world_cam · R_device_camᵀ, then the inverse of Rz(−ψ)Rx(θ)Ry(φ)
     heading, pitch, roll = geometry.attitude_from_R_world_device(R_world_cam @ camera.R_device_cam.T)
     return np.array([*t_world_cam_m, math.radians(heading), math.radians(pitch), math.radians(roll)])
@@ -306,11 +310,15 @@ def _start_single(data: _Data, i: int, camera: CameraIntrinsics, imu: ImuAttitud
     if b_world[2] <= 0:
         return f"LED {data.ids[i]} is not above the camera for the IMU attitude (its ray points down)"
     # the diameter model scales as 1/range along a fixed ray: d(r·b) = d(b)/r  →  r = d(b)/d_observed
-    d_unit = float(_disc_diameter_px(b[None], R, data.D_m[i : i + 1], data.J_pix[i : i + 1], data.diameter_model)[0])
+    d_unit = float(
+        _disc_diameter_px(b[None], R, data.D_m[i : i + 1], data.J_pix[i : i + 1], data.diameter_model)[0]
+    )
     r_m = d_unit / data.d_px[i]
     # physics-reference §3.2 step 3: p = p_LED − r·b_world
     t = data.P_world_m[i] - r_m * b_world
-    return np.array([*t, math.radians(imu.heading_deg), math.radians(imu.pitch_deg), math.radians(imu.roll_deg)])
+    return np.array(
+        [*t, math.radians(imu.heading_deg), math.radians(imu.pitch_deg), math.radians(imu.roll_deg)]
+    )
 
 
 def _start_pair(data: _Data, i: int, j: int, camera: CameraIntrinsics, imu: ImuAttitude) -> np.ndarray | str:
@@ -621,7 +629,9 @@ def solve_pose(
 
     R_world_cam = _R_world_cam(params, camera)
     t_world_cam_m = params[:3].copy()
-    pixels, _ = geometry.project_points(data.P_world_m[idx], R_world_cam, t_world_cam_m, camera.K, camera.distortion)
+    pixels, _ = geometry.project_points(
+        data.P_world_m[idx], R_world_cam, t_world_cam_m, camera.K, camera.distortion
+    )
     residual_px = float(np.sqrt(np.mean(np.sum((pixels - data.uv_px[idx]) ** 2, axis=1))))
     return PoseEstimate(
         success=True,
@@ -670,7 +680,9 @@ def _best_hypothesis(
     for subset in subsets:
         starts.extend(_start_pnp(data, subset, camera))
     if not starts:
-        return "degenerate geometry: no LED pair or subset gives a pose" + (f" ({failures[0]})" if failures else "")
+        return "degenerate geometry: no LED pair or subset gives a pose" + (
+            f" ({failures[0]})" if failures else ""
+        )
 
     best = None
     for start in starts:
@@ -690,4 +702,4 @@ def _best_hypothesis(
     return start, idx, use_heading
 
 
-__all__ = ["solve_pose", "METHOD", "HEADING_CONSISTENCY_DEG", "DIAMETER_MODELS"]
+__all__ = ["DIAMETER_MODELS", "HEADING_CONSISTENCY_DEG", "METHOD", "solve_pose"]

@@ -93,7 +93,9 @@ def solve_single(obs: LedObservation, camera: CameraIntrinsics, imu: ImuAttitude
     validate_camera(camera, "camera")
     validate_imu(imu, "imu", optional=False)
     if imu.heading_deg is None:
-        return PoseEstimate(success=False, method=METHOD, reason="single-LED positioning needs the sensor heading")
+        return PoseEstimate(
+            success=False, method=METHOD, reason="single-LED positioning needs the sensor heading"
+        )
     problem = upward_camera_problem(camera)
     if problem is not None:
         return PoseEstimate(success=False, method=METHOD, reason=problem)
@@ -122,4 +124,4 @@ def solve_single(obs: LedObservation, camera: CameraIntrinsics, imu: ImuAttitude
     )
 
 
-__all__ = ["solve_single", "upward_camera_problem", "flat_R_world_cam", "METHOD"]
+__all__ = ["METHOD", "flat_R_world_cam", "solve_single", "upward_camera_problem"]

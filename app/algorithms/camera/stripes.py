@@ -138,7 +138,7 @@ def mask_mean_profile(
         raise ValueError(f"min_fraction must be in [0, 1), got {min_fraction}")
     grey, mask = _check_blob(blob)
     if edge_erode_px is None:
-        edge_erode_px = max(1, int(round(0.06 * mask.shape[1])))
+        edge_erode_px = max(1, round(0.06 * mask.shape[1]))
     if edge_erode_px < 0:
         raise ValueError(f"edge_erode_px must be ≥ 0, got {edge_erode_px}")
     m = mask

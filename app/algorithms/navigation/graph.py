@@ -352,9 +352,7 @@ def grid_lines_from_leds(
             parts.append("no LED near " + ", ".join(f"({x:.3f}, {y:.3f})" for x, y in missing[:5]))
         if extra:
             parts.append("several LEDs near " + ", ".join(f"({x:.3f}, {y:.3f})" for x, y in extra[:5]))
-        raise ValueError(
-            f"positions_xy do not form a {len(xs)}×{len(ys)} grid: " + "; ".join(parts)
-        )
+        raise ValueError(f"positions_xy do not form a {len(xs)}×{len(ys)} grid: " + "; ".join(parts))
     return xs, ys
 
 

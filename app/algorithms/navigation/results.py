@@ -12,6 +12,7 @@ A route that cannot be planned is a result, not an exception: ``success`` False,
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -174,9 +175,7 @@ def clean_waypoints(points: Sequence[Point]) -> tuple[Point, ...]:
 
 def route_length_m(waypoints: Sequence[Point]) -> float:
     """Sum of the straight legs between consecutive waypoints, metres."""
-    return float(
-        sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(waypoints[:-1], waypoints[1:], strict=True))
-    )
+    return float(sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(waypoints)))
 
 
 def build_steps(waypoints: Sequence[Point], y_axis_azimuth_deg: float = 0.0) -> tuple[Step, ...]:

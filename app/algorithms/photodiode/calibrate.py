@@ -127,7 +127,9 @@ def calibrate_leds(
     return CalibrationResult(success, reason, gains, orders, rms, rel, used, reasons)
 
 
-def calibrated_leds(leds: tuple[LedEmitter, ...] | list[LedEmitter], result: CalibrationResult) -> tuple[LedEmitter, ...]:
+def calibrated_leds(
+    leds: tuple[LedEmitter, ...] | list[LedEmitter], result: CalibrationResult
+) -> tuple[LedEmitter, ...]:
     """The LEDs with their fitted ``gain_k`` and ``order_m`` (ValueError if any LED failed calibration)."""
     leds = tuple(leds)
     if len(leds) != result.gain_k.shape[0]:
@@ -136,7 +138,11 @@ def calibrated_leds(leds: tuple[LedEmitter, ...] | list[LedEmitter], result: Cal
         raise ValueError(f"result: calibration failed ({result.reason})")
     return tuple(
         LedEmitter(
-            position_m=led.position_m, normal=led.normal, power_w=None, order_m=float(m), gain_k=float(k),
+            position_m=led.position_m,
+            normal=led.normal,
+            power_w=None,
+            order_m=float(m),
+            gain_k=float(k),
             code_index=led.code_index,
         )
         for led, k, m in zip(leds, result.gain_k, result.order_m)

@@ -106,7 +106,7 @@ def spreading_codes(scheme: str, length: int, code_indices: ArrayLike) -> NDArra
     if scheme == "walsh":
         table = walsh_codes(length)[1:]
     elif scheme == "gold":
-        degree = int(round(math.log2(length + 1)))
+        degree = round(math.log2(length + 1))
         if (1 << degree) - 1 != length:
             raise ValueError("length must be 2**n − 1 for Gold codes")
         table = gold_codes(degree)
@@ -131,13 +131,15 @@ def _samples_per_chip(sample_rate_hz: float, chip_rate_hz: float) -> int:
     if not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0.0):
         raise ValueError("sample_rate_hz must be a finite number > 0")
     ratio = sample_rate_hz / chip_rate_hz
-    spc = int(round(ratio))
+    spc = round(ratio)
     if spc < 1 or abs(ratio - spc) > 1e-9 * max(1.0, ratio):
         raise ValueError("sample_rate_hz must be an integer multiple (≥ 1) of chip_rate_hz")
     return spc
 
 
-def unipolar_samples(code: ArrayLike, n_samples: int, samples_per_chip: int, phase_samples: int = 0) -> FloatArray:
+def unipolar_samples(
+    code: ArrayLike, n_samples: int, samples_per_chip: int, phase_samples: int = 0
+) -> FloatArray:
     """u[n] ∈ {0, 1} of a code repeated over ``n_samples``, delayed by ``phase_samples``, shape (n_samples,).
 
     Sample n plays chip ``((n − phase) mod (N·spc)) // spc``.

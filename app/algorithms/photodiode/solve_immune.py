@@ -284,8 +284,12 @@ def solve_immune(
         return RssSolverResult(False, METHOD, f"{use.size} LEDs with signal; need ≥ 3", set_aside=set_aside)
     xy1 = np.column_stack([arr_all.positions_m[use, :2], np.ones(use.size)])
     if np.linalg.matrix_rank(xy1, tol=1e-6) < 3:
-        return RssSolverResult(False, METHOD, "LEDs with signal are collinear seen from above: position ambiguous",
-                               set_aside=set_aside)
+        return RssSolverResult(
+            False,
+            METHOD,
+            "LEDs with signal are collinear seen from above: position ambiguous",
+            set_aside=set_aside,
+        )
     arr = arr_all.subset(use)
     fitness = _Fitness(arr, p_all[use], lo, hi, params)
     shape = (3 + 2 * use.size, params.chromosome_bits)
@@ -319,8 +323,12 @@ def solve_immune(
     best_fit = float(pool_fit[0])
     if not math.isfinite(best_fit) or best_fit > params.max_accept_fitness_m:
         return RssSolverResult(
-            False, METHOD, f"no convergence: best fitness {best_fit:.3g} m after {generations} generations",
-            iterations=generations, function_evaluations=fitness.evaluations, set_aside=set_aside,
+            False,
+            METHOD,
+            f"no convergence: best fitness {best_fit:.3g} m after {generations} generations",
+            iterations=generations,
+            function_evaluations=fitness.evaluations,
+            set_aside=set_aside,
         )
     pos, _, _ = fitness.decode(pool[:1])
     reason = None

@@ -122,7 +122,13 @@ class _Problem:
     """Weighted residuals and Jacobian of one LED subset, for 3 or 2 unknowns."""
 
     def __init__(
-        self, arr: LedArrays, y: FloatArray, w: FloatArray, cos_fov: float, normal: FloatArray, height_m: float | None
+        self,
+        arr: LedArrays,
+        y: FloatArray,
+        w: FloatArray,
+        cos_fov: float,
+        normal: FloatArray,
+        height_m: float | None,
     ) -> None:
         self.arr, self.y, self.w, self.cos_fov = arr, y, w, cos_fov
         self.normal = normal.reshape(1, 3)
@@ -254,7 +260,9 @@ def _lm(problem: _Problem, x0: FloatArray, lo: FloatArray, hi: FloatArray, param
                 break
     x_arr = np.array(x)
     jac = np.array(rows).reshape(len(r), k)
-    return _Fit(x_arr, cost, nfev, njev, jac, np.array(r), bool(np.all(np.isfinite(x_arr)) and math.isfinite(cost)))
+    return _Fit(
+        x_arr, cost, nfev, njev, jac, np.array(r), bool(np.all(np.isfinite(x_arr)) and math.isfinite(cost))
+    )
 
 
 def _fit(problem: _Problem, x0: FloatArray, bounds: tuple[FloatArray, FloatArray], params: LsqParams) -> _Fit:
@@ -265,11 +273,19 @@ def _fit(problem: _Problem, x0: FloatArray, bounds: tuple[FloatArray, FloatArray
     finite = np.isfinite(lo) | np.isfinite(hi)
     try:
         res = least_squares(
-            problem.fun, x0, jac=problem.jac, method="trf", loss=params.loss, f_scale=params.f_scale,
-            bounds=(lo, hi) if finite.any() else (-np.inf, np.inf), max_nfev=params.max_nfev,
+            problem.fun,
+            x0,
+            jac=problem.jac,
+            method="trf",
+            loss=params.loss,
+            f_scale=params.f_scale,
+            bounds=(lo, hi) if finite.any() else (-np.inf, np.inf),
+            max_nfev=params.max_nfev,
         )
     except (ValueError, np.linalg.LinAlgError):
-        return _Fit(x0, math.inf, 0, 0, np.zeros((problem.y.size, x0.size)), np.full(problem.y.size, np.inf), False)
+        return _Fit(
+            x0, math.inf, 0, 0, np.zeros((problem.y.size, x0.size)), np.full(problem.y.size, np.inf), False
+        )
     r = problem.fun(res.x)
     cost = 0.5 * float(r @ r)  # plain (non-robust) cost, so starts/subsets compare on one scale
     ok = bool(res.status > 0 and np.all(np.isfinite(res.x)))
@@ -360,18 +376,24 @@ def solve_lsq(
     use = np.flatnonzero(y_all > 0.0)
     if use.size < k:
         need = "3 (unknown height)" if k == 3 else "2 (known height)"
-        return RssSolverResult(False, METHOD, f"{use.size} LED(s) with signal; need ≥ {need}", set_aside=set_aside)
+        return RssSolverResult(
+            False, METHOD, f"{use.size} LED(s) with signal; need ≥ {need}", set_aside=set_aside
+        )
     xy1 = np.column_stack([arr_all.positions_m[use, :2], np.ones(use.size)])
     collinear = use.size < 3 or np.linalg.matrix_rank(xy1, tol=1e-6) < 3
     if collinear and height_m is None:
         return RssSolverResult(
-            False, METHOD, "LEDs with signal are collinear seen from above: the mirror image about their line "
-            "fits equally well", set_aside=set_aside,
+            False,
+            METHOD,
+            "LEDs with signal are collinear seen from above: the mirror image about their line "
+            "fits equally well",
+            set_aside=set_aside,
         )
     hi[2] = min(hi[2], float(arr_all.positions_m[use, 2].min()) - 1e-3)  # stay below the LED plane
     if height_m is not None and not (lo[2] <= height_m <= hi[2]):
-        return RssSolverResult(False, METHOD, "height_m is outside the allowed z range / above the LEDs",
-                               set_aside=set_aside)
+        return RssSolverResult(
+            False, METHOD, "height_m is outside the allowed z range / above the LEDs", set_aside=set_aside
+        )
     if lo[2] >= hi[2]:
         return RssSolverResult(False, METHOD, "empty z range below the LEDs", set_aside=set_aside)
     bounds = (lo[:k], hi[:k])
@@ -396,8 +418,11 @@ def solve_lsq(
             else:
                 starts = [height_profile(sub, y_all[idx], np.array([height_m]))[0][0][:2]]
         else:
-            starts = list(height_candidates(sub, y_all[idx], float(lo[2]), float(hi[2]),
-                                            max_candidates=params.max_starts))
+            starts = list(
+                height_candidates(
+                    sub, y_all[idx], float(lo[2]), float(hi[2]), max_candidates=params.max_starts
+                )
+            )
         starts += [x[:k] for x in extra_starts]
         fits: list[_Fit] = []
         for x0 in starts:
@@ -412,8 +437,14 @@ def solve_lsq(
         return sorted(fits, key=lambda f: f.cost)
 
     def failure(reason: str) -> RssSolverResult:
-        return RssSolverResult(False, METHOD, reason, set_aside=set_aside,
-                               function_evaluations=counters["nfev"], iterations=counters["iterations"])
+        return RssSolverResult(
+            False,
+            METHOD,
+            reason,
+            set_aside=set_aside,
+            function_evaluations=counters["nfev"],
+            iterations=counters["iterations"],
+        )
 
     fits = fits_for(use, [])
     if not fits:
@@ -436,9 +467,14 @@ def solve_lsq(
                 else:
                     accept = sub_fits[0].cost * params.no_sigma_improvement < fit.cost
                 if accept:
-                    pos = _Problem(arr_all, y_all, w_all, receiver.cos_fov, normal, height_m).position(sub_fits[0].x)
+                    pos = _Problem(arr_all, y_all, w_all, receiver.cos_fov, normal, height_m).position(
+                        sub_fits[0].x
+                    )
                     p_led, _ = received_power_and_jacobian(
-                        pos.reshape(1, 3), arr_all.subset([led]), receiver.cos_fov, normal.reshape(1, 3),
+                        pos.reshape(1, 3),
+                        arr_all.subset([led]),
+                        receiver.cos_fov,
+                        normal.reshape(1, 3),
                         with_jacobian=False,
                     )
                     resid = (y_all[led] - p_led[0, 0]) * w_all[led]
@@ -476,8 +512,15 @@ def solve_lsq(
     sv = np.linalg.svd(jac, compute_uv=False)
     if sv.size < k or sv[-1] <= 0.0 or sv[0] / sv[-1] > params.max_condition:
         return failure("degenerate geometry: the power model's Jacobian is rank-deficient at the fix")
-    if s_all is not None and dof >= 1 and params.loss == "linear" and 2.0 * fit.cost / dof > params.max_reduced_chi2:
-        return failure(f"measurements inconsistent with the channel model (reduced χ² = {2 * fit.cost / dof:.0f})")
+    if (
+        s_all is not None
+        and dof >= 1
+        and params.loss == "linear"
+        and 2.0 * fit.cost / dof > params.max_reduced_chi2
+    ):
+        return failure(
+            f"measurements inconsistent with the channel model (reduced χ² = {2 * fit.cost / dof:.0f})"
+        )
     cov_k: FloatArray | None = np.linalg.inv(jac.T @ jac)  # (Jᵀ W J)⁻¹ with W = diag(1/σ²)
     if s_all is None:
         # scale by the residual variance s² = 2 cost / (L − k); undefined without redundancy

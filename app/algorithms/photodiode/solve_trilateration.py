@@ -37,7 +37,9 @@ _MIN_VERTICAL_M = 1e-3
 _Z_GRID_POINTS = 128
 
 
-def lambertian_distance(power: FloatArray, gains_k: FloatArray, orders_m: FloatArray, height_m: FloatArray) -> FloatArray:
+def lambertian_distance(
+    power: FloatArray, gains_k: FloatArray, orders_m: FloatArray, height_m: FloatArray
+) -> FloatArray:
     """d = (K h^(m+1) / P)^(1/(m+3)) for a horizontal receiver under a downward LED (module docstring)."""
     return (gains_k * height_m ** (orders_m + 1.0) / power) ** (1.0 / (orders_m + 3.0))
 
@@ -129,20 +131,27 @@ def solve_trilateration(
     set_aside = {int(i): "no signal (power ≤ 0)" for i in np.flatnonzero(p_all <= 0.0)}
     use = np.flatnonzero(p_all > 0.0)
     if use.size < 3:
-        return RssSolverResult(False, METHOD, f"{use.size} LEDs with signal; trilateration needs ≥ 3", set_aside=set_aside)
+        return RssSolverResult(
+            False, METHOD, f"{use.size} LEDs with signal; trilateration needs ≥ 3", set_aside=set_aside
+        )
     arr = arr_all.subset(use)
     p = p_all[use]
     xy1 = np.column_stack([arr.positions_m[:, :2], np.ones(use.size)])
     if np.linalg.matrix_rank(xy1, tol=1e-6) < 3:
         return RssSolverResult(
-            False, METHOD, "LEDs with signal are collinear (seen from above): position ambiguous", set_aside=set_aside
+            False,
+            METHOD,
+            "LEDs with signal are collinear (seen from above): position ambiguous",
+            set_aside=set_aside,
         )
     z_top = float(arr.positions_m[:, 2].min()) - _MIN_VERTICAL_M
     if height_m is not None:
         if not math.isfinite(height_m):
             raise ValueError("height_m must be finite")
         if height_m > z_top:
-            return RssSolverResult(False, METHOD, "height_m is at or above the LED plane", set_aside=set_aside)
+            return RssSolverResult(
+                False, METHOD, "height_m is at or above the LED plane", set_aside=set_aside
+            )
         pos_g, cost_g = height_profile(arr, p, np.array([float(height_m)]))
         pos, cost = pos_g[0], float(cost_g[0])
         evaluations = 1

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Response, status
 
-from app.api.deps import DbId, AdminKey, SessionDep, ViewerKey
+from app.api.deps import AdminKey, DbId, SessionDep, ViewerKey
 from app.api.schemas.cameras import (
     CameraProfileCreate,
     CameraProfileRead,
@@ -26,14 +26,18 @@ Offset = Annotated[int, Query(ge=0, le=2**62)]
 
 
 @profiles.get("", response_model=Page[CameraProfileRead], summary="List camera profiles")
-def list_profiles(session: SessionDep, _key: ViewerKey, limit: Limit = 100, offset: Offset = 0) -> Page[CameraProfileRead]:
+def list_profiles(
+    session: SessionDep, _key: ViewerKey, limit: Limit = 100, offset: Offset = 0
+) -> Page[CameraProfileRead]:
     rows, total = camera_service.list_camera_profiles(session, limit=limit, offset=offset)
     return Page[CameraProfileRead](
         items=[CameraProfileRead.model_validate(r) for r in rows], total=total, limit=limit, offset=offset
     )
 
 
-@profiles.post("", response_model=CameraProfileRead, status_code=status.HTTP_201_CREATED, summary="Add a camera profile")
+@profiles.post(
+    "", response_model=CameraProfileRead, status_code=status.HTTP_201_CREATED, summary="Add a camera profile"
+)
 def create_profile(body: CameraProfileCreate, session: SessionDep, _key: AdminKey) -> CameraProfileRead:
     return CameraProfileRead.model_validate(camera_service.create_camera_profile(session, body.model_dump()))
 
@@ -58,7 +62,9 @@ def delete_profile(profile_id: DbId, session: SessionDep, _key: AdminKey) -> Res
 
 
 @rigs.get("", response_model=Page[StereoRigRead], summary="List stereo rigs")
-def list_rigs(session: SessionDep, _key: ViewerKey, limit: Limit = 100, offset: Offset = 0) -> Page[StereoRigRead]:
+def list_rigs(
+    session: SessionDep, _key: ViewerKey, limit: Limit = 100, offset: Offset = 0
+) -> Page[StereoRigRead]:
     rows, total = camera_service.list_stereo_rigs(session, limit=limit, offset=offset)
     return Page[StereoRigRead](
         items=[StereoRigRead.model_validate(r) for r in rows], total=total, limit=limit, offset=offset

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Response, status
 
-from app.api.deps import DbId, AdminKey, SessionDep
+from app.api.deps import AdminKey, DbId, SessionDep
 from app.api.schemas.common import Page
 from app.api.schemas.controllers import ControllerCreate, ControllerRead, ControllerUpdate
 from app.services import controllers as controller_service
@@ -27,7 +27,9 @@ def list_controllers(
     )
 
 
-@router.post("", response_model=ControllerRead, status_code=status.HTTP_201_CREATED, summary="Register a controller")
+@router.post(
+    "", response_model=ControllerRead, status_code=status.HTTP_201_CREATED, summary="Register a controller"
+)
 def create_controller(body: ControllerCreate, session: SessionDep, _key: AdminKey) -> ControllerRead:
     return ControllerRead.model_validate(controller_service.create_controller(session, body.model_dump()))
 
@@ -41,7 +43,9 @@ def get_controller(controller_id: DbId, session: SessionDep, _key: AdminKey) -> 
 def update_controller(
     controller_id: DbId, body: ControllerUpdate, session: SessionDep, _key: AdminKey
 ) -> ControllerRead:
-    changed = controller_service.update_controller(session, controller_id, body.model_dump(exclude_unset=True))
+    changed = controller_service.update_controller(
+        session, controller_id, body.model_dump(exclude_unset=True)
+    )
     return ControllerRead.model_validate(changed)
 
 

@@ -8,9 +8,9 @@ from fastapi import APIRouter, File, Form, UploadFile
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 
+from app.algorithms.photodiode.channel import Receiver
 from app.api.deps import DbId, DeviceKey, SessionDep, SettingsDep
 from app.api.schemas.camera_fixes import CameraFixRequest
-from app.algorithms.photodiode.channel import Receiver
 from app.api.schemas.fixes import FixRead
 from app.api.schemas.pd_fixes import PdFixRequest
 from app.services import camera_fixes, pd_fixes
@@ -75,7 +75,9 @@ def pd_fix(venue_id: DbId, body: PdFixRequest, session: SessionDep, _key: Device
     stream = None
     if body.samples is not None:
         s = body.samples
-        stream = pd_fixes.SampleStream(s.sample_rate_hz, s.chip_rate_hz, s.values, s.code_scheme, s.code_length, s.asynchronous)
+        stream = pd_fixes.SampleStream(
+            s.sample_rate_hz, s.chip_rate_hz, s.values, s.code_scheme, s.code_length, s.asynchronous
+        )
     r = body.receiver
     params = pd_fixes.PdFixParams(
         readings=readings, stream=stream, solver=body.solver, known_height_m=body.known_height_m,

@@ -25,7 +25,7 @@ def readyz(request: Request) -> dict[str, object] | JSONResponse:
         with engine.connect() as connection:
             connection.execute(text("SELECT 1"))
         revision = current_revision(engine)
-    except Exception as error:  # readiness must report, not raise
+    except Exception as error:  # noqa: BLE001 -- readiness must report any failure, not raise
         return JSONResponse(
             {"status": "unavailable", "database": "unreachable", "detail": type(error).__name__},
             status_code=503,

@@ -10,7 +10,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from pydantic import TypeAdapter, ValidationError
 
-from app.api.deps import DbId, AdminKey, IfMatchDep, SessionDep, ViewerKey, map_etag
+from app.api.deps import AdminKey, DbId, IfMatchDep, SessionDep, ViewerKey, map_etag
 from app.api.schemas.leds import LedCreate, LedMapPut, LedMapRead, LedRead, LedUpdate
 from app.api.schemas.pd_fixes import CalibrationRequest
 from app.errors import InvalidInput, UnsupportedMediaType
@@ -104,7 +104,9 @@ def _parse_led_map_body(raw: bytes, content_type: str, session: Any, venue_id: D
         try:
             parsed = LedMapPut.model_validate(data)
         except ValidationError as error:
-            raise RequestValidationError([{**e, "loc": ("body", *e["loc"])} for e in error.errors()]) from error
+            raise RequestValidationError(
+                [{**e, "loc": ("body", *e["loc"])} for e in error.errors()]
+            ) from error
         return [led.model_dump() for led in parsed.leds]
     if content_type in ("text/csv", "application/csv", "text/plain"):
         try:
@@ -135,7 +137,12 @@ def _parse_led_map_body(raw: bytes, content_type: str, session: Any, venue_id: D
     "", response_model=LedRead, status_code=status.HTTP_201_CREATED, summary="Add one LED (If-Match optional)"
 )
 def create_led(
-    venue_id: DbId, body: LedCreate, response: Response, session: SessionDep, _key: AdminKey, if_match: IfMatchDep
+    venue_id: DbId,
+    body: LedCreate,
+    response: Response,
+    session: SessionDep,
+    _key: AdminKey,
+    if_match: IfMatchDep,
 ) -> LedRead:
     led = led_service.create_led(session, venue_id, body.model_dump(), if_match)
     response.headers["ETag"] = map_etag(led.venue.map_version)
@@ -148,7 +155,12 @@ def create_led(
     description="Stores the fit (bumping the map version) when `apply` and every LED could be fitted.",
 )
 def calibrate_leds(
-    venue_id: DbId, body: CalibrationRequest, session: SessionDep, _key: AdminKey, if_match: IfMatchDep, response: Response
+    venue_id: DbId,
+    body: CalibrationRequest,
+    session: SessionDep,
+    _key: AdminKey,
+    if_match: IfMatchDep,
+    response: Response,
 ) -> dict[str, Any]:
     from app.services import pd_fixes
 
@@ -159,7 +171,9 @@ def calibrate_leds(
         )
         for p in body.survey
     ]
-    result = pd_fixes.calibrate_venue(session, venue_id, survey, fov_deg=body.fov_deg, apply=body.apply, if_match=if_match)
+    result = pd_fixes.calibrate_venue(
+        session, venue_id, survey, fov_deg=body.fov_deg, apply=body.apply, if_match=if_match
+    )
     response.headers["ETag"] = map_etag(result["map_version"])
     return result
 
@@ -184,7 +198,11 @@ def update_led(
     return LedRead.model_validate(led)
 
 
-@router.delete("/{led_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Remove one LED (If-Match optional)")
-def delete_led(venue_id: DbId, led_id: DbId, session: SessionDep, _key: AdminKey, if_match: IfMatchDep) -> Response:
+@router.delete(
+    "/{led_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Remove one LED (If-Match optional)"
+)
+def delete_led(
+    venue_id: DbId, led_id: DbId, session: SessionDep, _key: AdminKey, if_match: IfMatchDep
+) -> Response:
     led_service.delete_led(session, venue_id, led_id, if_match)
     return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response
 
-from app.api.deps import DbId, AdminKey, IfMatchDep, SessionDep, ViewerKey, map_etag
+from app.api.deps import AdminKey, DbId, IfMatchDep, SessionDep, ViewerKey, map_etag
 from app.api.schemas.leds import beacon_key
 from app.api.schemas.navigation import PathGraphPut, PathGraphRead, RouteRead, RouteRequest, RouteStep
 from app.services import navigation
@@ -18,7 +18,9 @@ def _graph_read(stored: navigation.StoredGraph) -> PathGraphRead:
         map_version=stored.map_version,
         source=stored.source,
         nodes=[{"key": k, "x_m": x, "y_m": y} for k, (x, y) in stored.graph.nodes.items()],  # type: ignore[misc]
-        edges=[{"from_key": e.from_key, "to_key": e.to_key, "one_way": e.one_way} for e in stored.graph.edges],  # type: ignore[misc]
+        edges=[
+            {"from_key": e.from_key, "to_key": e.to_key, "one_way": e.one_way} for e in stored.graph.edges
+        ],  # type: ignore[misc]
         warnings=stored.warnings,
         components=stored.components,
     )
@@ -31,19 +33,32 @@ def get_paths(venue_id: DbId, session: SessionDep, _key: ViewerKey, response: Re
     return _graph_read(stored)
 
 
-@router.put("/paths", response_model=PathGraphRead, summary="Upload the path graph (nodes + edges; If-Match optional)")
+@router.put(
+    "/paths", response_model=PathGraphRead, summary="Upload the path graph (nodes + edges; If-Match optional)"
+)
 def put_paths(
-    venue_id: DbId, body: PathGraphPut, session: SessionDep, _key: AdminKey, if_match: IfMatchDep, response: Response
+    venue_id: DbId,
+    body: PathGraphPut,
+    session: SessionDep,
+    _key: AdminKey,
+    if_match: IfMatchDep,
+    response: Response,
 ) -> PathGraphRead:
     stored = navigation.put_path_graph(
-        session, venue_id, [n.model_dump() for n in body.nodes], [e.model_dump() for e in body.edges], if_match
+        session,
+        venue_id,
+        [n.model_dump() for n in body.nodes],
+        [e.model_dump() for e in body.edges],
+        if_match,
     )
     response.headers["ETag"] = map_etag(stored.map_version)
     return _graph_read(stored)
 
 
 @router.post(
-    "/paths/generate", response_model=PathGraphRead, summary="Build the path graph from the LED grid (Paper A's safe paths)"
+    "/paths/generate",
+    response_model=PathGraphRead,
+    summary="Build the path graph from the LED grid (Paper A's safe paths)",
 )
 def generate_paths(
     venue_id: DbId, session: SessionDep, _key: AdminKey, if_match: IfMatchDep, response: Response
@@ -82,9 +97,14 @@ def plan_route(venue_id: DbId, body: RouteRequest, session: SessionDep, _key: Vi
         join_distance_m=route.join_distance_m,
         steps=[
             RouteStep(
-                action=s.action, instruction=s.instruction, heading_deg=s.heading_deg, distance_m=s.distance_m,
-                turn_deg=s.turn_deg, start=list(s.start_xy), end=list(s.end_xy),
-            )  # fmt: skip
+                action=s.action,
+                instruction=s.instruction,
+                heading_deg=s.heading_deg,
+                distance_m=s.distance_m,
+                turn_deg=s.turn_deg,
+                start=list(s.start_xy),
+                end=list(s.end_xy),
+            )
             for s in route.steps
         ],
         geojson=route.to_geojson() if body.geojson else None,

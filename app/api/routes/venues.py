@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, status
 
-from app.api.deps import DbId, AdminKey, SessionDep, ViewerKey
+from app.api.deps import AdminKey, DbId, SessionDep, ViewerKey
 from app.api.schemas.common import Page
 from app.api.schemas.venues import VenueCreate, VenueRead, VenueUpdate
 from app.services import venues as venue_service

@@ -57,7 +57,9 @@ class CameraFixRequest(InputModel):
     width_px: int | None = Field(None, ge=1, le=20_000, description="Raw 8-bit grey frames only.")
     height_px: int | None = Field(None, ge=1, le=20_000, description="Raw 8-bit grey frames only.")
     device_id: str | None = Field(None, max_length=200)
-    timestamp: datetime | None = Field(None, description="Capture time; default: when the server received it.")
+    timestamp: datetime | None = Field(
+        None, description="Capture time; default: when the server received it."
+    )
 
     @model_validator(mode="after")
     def _one_camera(self) -> CameraFixRequest:

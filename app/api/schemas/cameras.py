@@ -34,7 +34,8 @@ class CameraFields(InputModel):
     row_time_us: float = Field(gt=0, le=1000, description="Rolling-shutter time between rows (µs).")
     exposure_us: float | None = Field(None, gt=0, le=1e6)
     readout_axis: Literal["rows", "columns"] = Field(
-        "rows", description="'rows': the shutter reads image rows (v) in turn; 'columns' for sideways sensors."
+        "rows",
+        description="'rows': the shutter reads image rows (v) in turn; 'columns' for sideways sensors.",
     )
     R_device_cam: RotationMatrix = Field(
         default_factory=lambda: [row[:] for row in REAR_CAMERA_R_DEVICE_CAM],

@@ -25,7 +25,9 @@ class UpdateModel(InputModel):
     @classmethod
     def _no_null_for_required(cls, data: Any) -> Any:
         if isinstance(data, dict):
-            nulled = sorted(k for k, v in data.items() if v is None and k in cls.model_fields and k not in cls.NULLABLE)
+            nulled = sorted(
+                k for k, v in data.items() if v is None and k in cls.model_fields and k not in cls.NULLABLE
+            )
             if nulled:
                 raise ValueError(f"{', '.join(nulled)} may be left out but not set to null")
         return data

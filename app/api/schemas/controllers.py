@@ -18,7 +18,11 @@ _ADDRESS_PATTERN = re.compile(
 
 def _check_address(address: str) -> str:
     port = re.match(r"^(socket|rfc2217)://[^/?]*:(\d{1,5})", address)
-    if ".." in address or (port and not 1 <= int(port.group(2)) <= 65535) or not _ADDRESS_PATTERN.match(address):
+    if (
+        ".." in address
+        or (port and not 1 <= int(port.group(2)) <= 65535)
+        or not _ADDRESS_PATTERN.match(address)
+    ):
         raise ValueError(
             "address must be a serial device (/dev/ttyUSB0, COM3) or a URL: socket://host:port, "
             "rfc2217://host:port, loop://, spy://…, vlpsim://"

@@ -31,10 +31,13 @@ class Uncertainty(BaseModel):
         None, description="3x3 covariance of (x, y, z) in the venue frame (m²)."
     )
     accuracy_m: float | None = Field(
-        None, description="Radius (m) of the horizontal circle holding the true position with 95 % probability."
+        None,
+        description="Radius (m) of the horizontal circle holding the true position with 95 % probability.",
     )
     heading_sigma_deg: float | None = None
-    crlb_m: float | None = Field(None, description="Cramér–Rao lower bound on the 3-D RMS error (m), if known.")
+    crlb_m: float | None = Field(
+        None, description="Cramér–Rao lower bound on the 3-D RMS error (m), if known."
+    )
 
 
 class BeaconRef(BaseModel):
@@ -75,8 +78,12 @@ class FixRead(BaseModel):
     position: Position | None
     heading_deg: float | None = Field(None, ge=0, lt=360)
     uncertainty: Uncertainty | None = None
-    residual: float | None = Field(None, description="Solver misfit (unit depends on method; see method docs).")
+    residual: float | None = Field(
+        None, description="Solver misfit (unit depends on method; see method docs)."
+    )
     leds: list[ObservedLed] = Field(default_factory=list)
     no_fix_reason: str | None = None
     timings_ms: dict[str, float] = Field(default_factory=dict)
-    timestamp: datetime = Field(description="Measurement time if the client sent one, else server receive time.")
+    timestamp: datetime = Field(
+        description="Measurement time if the client sent one, else server receive time."
+    )

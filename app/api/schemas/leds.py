@@ -88,7 +88,6 @@ class LedUpdate(UpdateModel):
     controller_id: int | None = Field(None, ge=1, le=2**63 - 1)
     channel: int | None = Field(None, ge=0, le=65535)
 
-
     @model_validator(mode="after")
     def _one_lambertian_spec(self) -> LedUpdate:
         if self.lambertian_order is not None and self.half_power_angle_deg is not None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from app.api.schemas.common import InputModel
 from app.api.schemas.leds import Beacon
@@ -45,7 +45,7 @@ class XY(InputModel):
 class FixPosition(InputModel):
     """Start from a fix as the fix endpoints return it (its position is used)."""
 
-    model_config = {"extra": "ignore", "allow_inf_nan": False}
+    model_config = ConfigDict(extra="ignore", allow_inf_nan=False)
 
     position: dict[str, float]
 
@@ -81,7 +81,7 @@ class RouteRequest(InputModel):
     )
     geojson: bool = Field(False, description="Also return the route as a GeoJSON LineString (venue metres).")
 
-    model_config = {"extra": "forbid", "allow_inf_nan": False, "populate_by_name": True}
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
 
     @model_validator(mode="after")
     def _one_start(self) -> RouteRequest:

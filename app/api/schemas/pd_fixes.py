@@ -17,8 +17,12 @@ class PowerMeasurement(InputModel):
 
     led_id: int | None = Field(None, ge=1, le=2**63 - 1)
     beacon: Beacon | None = None
-    power: float = Field(ge=0, description="W for physical LEDs; the calibrated unit for LEDs with a gain K. 0 = no signal.")
-    sigma: float | None = Field(None, gt=0, description="1-σ noise of the power, same unit; enables weighting and the CRLB.")
+    power: float = Field(
+        ge=0, description="W for physical LEDs; the calibrated unit for LEDs with a gain K. 0 = no signal."
+    )
+    sigma: float | None = Field(
+        None, gt=0, description="1-σ noise of the power, same unit; enables weighting and the CRLB."
+    )
 
     @model_validator(mode="after")
     def _one_name(self) -> PowerMeasurement:
@@ -27,7 +31,9 @@ class PowerMeasurement(InputModel):
         return self
 
     def to_reading(self) -> PowerReading:
-        return PowerReading(led_id=self.led_id, beacon=beacon_key(self.beacon), power=self.power, sigma=self.sigma)
+        return PowerReading(
+            led_id=self.led_id, beacon=beacon_key(self.beacon), power=self.power, sigma=self.sigma
+        )
 
 
 class SampleStreamIn(InputModel):
@@ -38,14 +44,18 @@ class SampleStreamIn(InputModel):
     values: list[float] = Field(min_length=2, max_length=2_000_000)
     code_scheme: Literal["walsh", "gold"] = "walsh"
     code_length: int = Field(8, ge=2, le=4096, description="Walsh: a power of two; Gold: 31, 63 or 127.")
-    asynchronous: bool = Field(False, description="Search each code's phase (unsynchronised Gold-coded LEDs).")
+    asynchronous: bool = Field(
+        False, description="Search each code's phase (unsynchronised Gold-coded LEDs)."
+    )
 
 
 class ReceiverIn(InputModel):
     area_m2: float = Field(1e-4, gt=0, le=1, description="Photodiode area (Paper C: 1 cm²).")
     fov_deg: float = Field(90.0, gt=0, le=90, description="Field-of-view semi-angle.")
     filter_gain: float = Field(1.0, gt=0)
-    concentrator_index: float | None = Field(None, ge=1, description="Refractive index of an ideal CPC; none = no concentrator.")
+    concentrator_index: float | None = Field(
+        None, ge=1, description="Refractive index of an ideal CPC; none = no concentrator."
+    )
     responsivity_a_per_w: float = Field(0.53, gt=0)
 
 
@@ -63,10 +73,14 @@ class PdFixRequest(InputModel):
     )
     known_height_m: float | None = Field(None, ge=0, description="Receiver height if known: a 2-D fix.")
     max_height_m: float | None = Field(
-        None, gt=0, description="Height prior (default 2.5 m): resolves the mirror solution of rectangular LED layouts."
+        None,
+        gt=0,
+        description="Height prior (default 2.5 m): resolves the mirror solution of rectangular LED layouts.",
     )
     imu: PdAttitude | None = Field(None, description="Receiver tilt; default: facing straight up.")
-    seed: int | None = Field(None, ge=0, le=2**63 - 1, description="Random seed of the immune algorithm (reproducible runs).")
+    seed: int | None = Field(
+        None, ge=0, le=2**63 - 1, description="Random seed of the immune algorithm (reproducible runs)."
+    )
     device_id: str | None = Field(None, max_length=200)
     timestamp: datetime | None = None
 

@@ -27,7 +27,7 @@ def _poly_mod2_remainder(bits: list[int], generator: list[int]) -> list[int]:
         if work[i]:
             for j, g in enumerate(generator):
                 work[i + j] ^= g
-    return work[-(len(generator) - 1):]
+    return work[-(len(generator) - 1) :]
 
 
 # ---------------------------------------------------------------------------------------- Paper A
@@ -97,9 +97,7 @@ def test_extended_defaults_cover_the_service_range():
     assert m.extended_slots(4095, id_bits=12).shape == (39,)
 
 
-@pytest.mark.parametrize(
-    "beacon_id, id_bits", [(65536, 16), (-1, 16), (4096, 12), (2, 1)]
-)
+@pytest.mark.parametrize("beacon_id, id_bits", [(65536, 16), (-1, 16), (4096, 12), (2, 1)])
 def test_extended_rejects_out_of_range_ids(beacon_id, id_bits):
     with pytest.raises(ValueError, match="beacon_id"):
         m.extended_slots(beacon_id, id_bits=id_bits)
@@ -128,7 +126,7 @@ def test_extended_round_trip_and_run_lengths(id_bits, data):
     assert m.decode_extended_bits(payload, id_bits=id_bits) == beacon_id
     # the header is exactly 5 high slots and, repeated forever (circularly), every other run is ≤ 2
     rotated = np.roll(slots, -5)  # start right after the header so the circular wrap is inside
-    runs = _runs(rotated[: -5])
+    runs = _runs(rotated[:-5])
     assert max(length for _, length in runs) <= 2
     assert _runs(slots)[0] == (1, 5)
     assert slots[5] == 0 and slots[-1] == 0  # guard and tail bound the header with lows

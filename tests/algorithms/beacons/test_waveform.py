@@ -106,8 +106,14 @@ def test_slots_are_read_only_copies():
 
 @pytest.mark.parametrize(
     "slots, slot_time_s, match",
-    [([], 1e-4, "slots"), ([0, 2], 1e-4, "slots"), ([[1, 0]], 1e-4, "slots"), ([1, 0], 0.0, "slot_time_s"),
-     ([1, 0], -1.0, "slot_time_s"), ([1, 0], float("nan"), "slot_time_s")],
+    [
+        ([], 1e-4, "slots"),
+        ([0, 2], 1e-4, "slots"),
+        ([[1, 0]], 1e-4, "slots"),
+        ([1, 0], 0.0, "slot_time_s"),
+        ([1, 0], -1.0, "slot_time_s"),
+        ([1, 0], float("nan"), "slot_time_s"),
+    ],
 )
 def test_bad_waveforms(slots, slot_time_s, match):
     with pytest.raises(ValueError, match=match):

@@ -9,7 +9,6 @@ from app.algorithms.camera.decode_fwr import classify_stripes, decode_fwr, singl
 from app.algorithms.camera.results import LedBlob
 from app.algorithms.camera.stripes import cyclic_runs_from_slots
 from app.simulation.camera import SimOptions
-
 from tests.algorithms.camera.test_decode_robust import frames, ids, rate
 
 

@@ -27,12 +27,21 @@ LED_XY = np.array([1.484, 1.578])
 
 
 def lamp(scheme: str, value: int) -> SimLed:
-    wave = {"manchester": paper_a_waveform, "manchester_ext": extended_waveform, "tone": tone_waveform}[scheme](value)
+    wave = {"manchester": paper_a_waveform, "manchester_ext": extended_waveform, "tone": tone_waveform}[
+        scheme
+    ](value)
     return SimLed(1, np.array([*LED_XY, PAPER_A_CEILING_M]), 0.20, wave, scheme, value)
 
 
-def frames(scheme: str, values: list[int], *, seed: int, options: SimOptions, exposure_s: float = 100e-6,
-           distances_m: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0)):
+def frames(
+    scheme: str,
+    values: list[int],
+    *,
+    seed: int,
+    options: SimOptions,
+    exposure_s: float = 100e-6,
+    distances_m: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0),
+):
     """Yield (true value, blob or None) for one frame per (value, distance), camera jittered ±0.15 m."""
     rng = np.random.default_rng(seed)
     cam = dataclasses.replace(CAM, exposure_s=exposure_s)
@@ -59,7 +68,9 @@ def ids(n: int, seed: int) -> list[int]:
 
 def test_no_blur_round_trip() -> None:
     # ideal optics and sensor: every frame must decode (no noise source can excuse a miss)
-    out = [robust(b).value == v for v, b in frames("manchester", ids(12, 1), seed=11, options=SimOptions.ideal())]
+    out = [
+        robust(b).value == v for v, b in frames("manchester", ids(12, 1), seed=11, options=SimOptions.ideal())
+    ]
     assert rate(out) == 1.0
 
 
@@ -71,8 +82,12 @@ def test_optical_blur_and_noise_round_trip() -> None:
 
 
 def test_motion_blur_round_trip() -> None:
-    opts = SimOptions(camera_velocity_world_m_s=(0.5, 0.3, 0.0), motion_blur_px=8.0, motion_blur_angle_deg=90.0)
-    results = [robust(b) for _, b in frames("manchester", ids(12, 3), seed=13, options=opts, exposure_s=150e-6)]
+    opts = SimOptions(
+        camera_velocity_world_m_s=(0.5, 0.3, 0.0), motion_blur_px=8.0, motion_blur_angle_deg=90.0
+    )
+    results = [
+        robust(b) for _, b in frames("manchester", ids(12, 3), seed=13, options=opts, exposure_s=150e-6)
+    ]
     truth = ids(12, 3)
     ok = [r.value == v for r, v in zip(results, truth)]
     # a walking user (0.5 m/s) with hand shake and a 150 µs exposure: ≥ 11 of 12 (measured 12/12)
@@ -83,10 +98,20 @@ def test_motion_blur_round_trip() -> None:
 
 def test_several_leds() -> None:
     rng = np.random.default_rng(21)
-    leds = [SimLed(int(l.beacon_value), np.array([l.x_m, l.y_m, l.z_m]), l.diameter_m,
-                   paper_a_waveform(l.beacon_value), "manchester", l.beacon_value) for l in paper_a_room().leds]
-    frame = simulate_frame(CAM, leds, CAMERA_UP, np.array([1.9, 1.4, PAPER_A_CEILING_M - 2.0]),
-                           options=SimOptions(), rng=rng)
+    leds = [
+        SimLed(
+            int(l.beacon_value),
+            np.array([l.x_m, l.y_m, l.z_m]),
+            l.diameter_m,
+            paper_a_waveform(l.beacon_value),
+            "manchester",
+            l.beacon_value,
+        )
+        for l in paper_a_room().leds
+    ]
+    frame = simulate_frame(
+        CAM, leds, CAMERA_UP, np.array([1.9, 1.4, PAPER_A_CEILING_M - 2.0]), options=SimOptions(), rng=rng
+    )
     inside = [t for t in frame.leds if t.fully_inside]
     assert len(inside) >= 2
     blobs = detect_leds(frame.image)
@@ -108,8 +133,10 @@ def test_unknown_id_is_rejected() -> None:
 def test_extended_ids_round_trip() -> None:
     book = [("manchester_ext", v) for v in (17, 4242, 999, 31000, 65535)]
     vals = [4242, 999, 31000, 65535]
-    out = [robust(b, codebook=book).value == v
-           for v, b in frames("manchester_ext", vals, seed=41, options=SimOptions(), distances_m=(0.5, 1.0, 1.5))]
+    out = [
+        robust(b, codebook=book).value == v
+        for v, b in frames("manchester_ext", vals, seed=41, options=SimOptions(), distances_m=(0.5, 1.0, 1.5))
+    ]
     assert rate(out) == 1.0
 
 
@@ -148,11 +175,23 @@ def test_malformed_parameters_raise() -> None:
 
 def test_robust_beats_fwr_beats_classic_on_blurred_frames() -> None:
     # blurred: motion (0.3 m/s, 6 px hand shake), defocus σ 1.5 px, exposure 120 µs, default sensor
-    opts = SimOptions(optical_blur_sigma_px=1.5, camera_velocity_world_m_s=(0.3, 0.0, 0.0), motion_blur_px=6.0,
-                      motion_blur_angle_deg=80.0)
+    opts = SimOptions(
+        optical_blur_sigma_px=1.5,
+        camera_velocity_world_m_s=(0.3, 0.0, 0.0),
+        motion_blur_px=6.0,
+        motion_blur_angle_deg=80.0,
+    )
     truth = ids(16, 61)
-    got = list(frames("manchester", truth, seed=61, options=opts, exposure_s=120e-6,
-                      distances_m=(1.0, 1.25, 1.5, 1.75, 2.0)))
+    got = list(
+        frames(
+            "manchester",
+            truth,
+            seed=61,
+            options=opts,
+            exposure_s=120e-6,
+            distances_m=(1.0, 1.25, 1.5, 1.75, 2.0),
+        )
+    )
     r_rob = rate([robust(b).value == v for v, b in got])
     r_fwr = rate([decode_fwr(b, ids=range(1, 10)).value == v for v, b in got])
     r_cls = rate([decode_classic(b).value == v for v, b in got])
@@ -163,9 +202,9 @@ def test_robust_beats_fwr_beats_classic_on_blurred_frames() -> None:
 
 # --- the fast paths agree with the direct model (BeaconWaveform.mean_level + Pearson over all phases) ---
 
-from app.algorithms.beacons import manchester  # noqa: E402
-from app.algorithms.beacons.waveform import BeaconWaveform  # noqa: E402
-from app.algorithms.camera import decode_robust as dr  # noqa: E402
+from app.algorithms.beacons import manchester
+from app.algorithms.beacons.waveform import BeaconWaveform
+from app.algorithms.camera import decode_robust as dr
 
 
 def _direct_pearson(templates: np.ndarray, pc: np.ndarray) -> np.ndarray:
@@ -191,8 +230,11 @@ def test_box_filter_levels_match_mean_level(exposure_s: float) -> None:
     want = np.stack([w.mean_level(t0[0], t0[0] + exposure_s) for w in waves])
     np.testing.assert_allclose(got, want, atol=1e-12)
     for w in waves:
-        np.testing.assert_allclose(dr._box_levels(w.slots, 80e-6, exposure_s, t0[0]),
-                                   w.mean_level(t0[0], t0[0] + exposure_s), atol=1e-12)
+        np.testing.assert_allclose(
+            dr._box_levels(w.slots, 80e-6, exposure_s, t0[0]),
+            w.mean_level(t0[0], t0[0] + exposure_s),
+            atol=1e-12,
+        )
 
 
 @pytest.mark.parametrize("row_time_s", [15e-6, 25e-6, 130e-6])

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import cv2
 import numpy as np
 import pytest
@@ -17,21 +16,35 @@ CAMERA_UP = np.eye(3)  # camera z along venue +z: the phone lies flat, camera lo
 
 def room_leds() -> list[SimLed]:
     return [
-        SimLed(i + 1, np.array([l.x_m, l.y_m, l.z_m]), l.diameter_m, paper_a_waveform(l.beacon_value),
-               "manchester", l.beacon_value)
+        SimLed(
+            i + 1,
+            np.array([l.x_m, l.y_m, l.z_m]),
+            l.diameter_m,
+            paper_a_waveform(l.beacon_value),
+            "manchester",
+            l.beacon_value,
+        )
         for i, l in enumerate(paper_a_room().leds)
     ]
 
 
 def one_led(beacon_id: int = 5) -> SimLed:
-    return SimLed(beacon_id, np.array([1.484, 1.578, PAPER_A_CEILING_M]), 0.20, paper_a_waveform(beacon_id),
-                  "manchester", beacon_id)
+    return SimLed(
+        beacon_id,
+        np.array([1.484, 1.578, PAPER_A_CEILING_M]),
+        0.20,
+        paper_a_waveform(beacon_id),
+        "manchester",
+        beacon_id,
+    )
 
 
 def test_empty_frame_gives_no_blob() -> None:
     rng = np.random.default_rng(1)
     # a lamp-free frame: ambient and sensor noise only
-    frame = simulate_frame(hd_camera(), [], CAMERA_UP, np.array([1.0, 1.0, 1.0]), options=SimOptions(), rng=rng)
+    frame = simulate_frame(
+        hd_camera(), [], CAMERA_UP, np.array([1.0, 1.0, 1.0]), options=SimOptions(), rng=rng
+    )
     assert detect_leds(frame.image) == []
     assert detect_leds(np.zeros((480, 640), np.uint8)) == []
 
@@ -65,35 +78,52 @@ def test_several_leds_in_paper_a_room() -> None:
     rng = np.random.default_rng(7)
     cam = paper_a_front_camera()
     # 2.0 m under the ceiling between LEDs 5 and 6: several lamps in view
-    frame = simulate_frame(cam, room_leds(), CAMERA_UP, np.array([1.9, 1.4, PAPER_A_CEILING_M - 2.0]),
-                           options=SimOptions(), rng=rng)
+    frame = simulate_frame(
+        cam,
+        room_leds(),
+        CAMERA_UP,
+        np.array([1.9, 1.4, PAPER_A_CEILING_M - 2.0]),
+        options=SimOptions(),
+        rng=rng,
+    )
     inside = [t for t in frame.leds if t.fully_inside]
     assert len(inside) >= 2
     blobs = detect_leds(frame.image)
     assert len(blobs) == len([t for t in frame.leds if t.visible])
     for t in inside:
-        d = [np.hypot(b.weighted_centre_u_px - t.centre_px[0], b.weighted_centre_v_px - t.centre_px[1])
-             for b in blobs]
+        d = [
+            np.hypot(b.weighted_centre_u_px - t.centre_px[0], b.weighted_centre_v_px - t.centre_px[1])
+            for b in blobs
+        ]
         assert min(d) < 1.0  # every fully visible lamp is found within a pixel (see test above)
 
 
 def test_motion_blurred_led_is_found() -> None:
     rng = np.random.default_rng(3)
-    opts = SimOptions(motion_blur_px=10.0, motion_blur_angle_deg=30.0, camera_velocity_world_m_s=(0.5, 0.2, 0.0))
-    frame = simulate_frame(paper_a_front_camera(), [one_led()], CAMERA_UP, np.array([1.5, 1.5, 1.4]),
-                           options=opts, rng=rng)
+    opts = SimOptions(
+        motion_blur_px=10.0, motion_blur_angle_deg=30.0, camera_velocity_world_m_s=(0.5, 0.2, 0.0)
+    )
+    frame = simulate_frame(
+        paper_a_front_camera(), [one_led()], CAMERA_UP, np.array([1.5, 1.5, 1.4]), options=opts, rng=rng
+    )
     blobs = detect_leds(frame.image)
     assert len(blobs) == 1
     truth = frame.leds[0]
     # the blur smears the disc by 10 px along 30°: its centre stays within a few pixels of the rendered one
-    assert np.hypot(blobs[0].weighted_centre_u_px - truth.rendered_centre_px[0],
-                    blobs[0].weighted_centre_v_px - truth.rendered_centre_px[1]) < 3.0
+    assert (
+        np.hypot(
+            blobs[0].weighted_centre_u_px - truth.rendered_centre_px[0],
+            blobs[0].weighted_centre_v_px - truth.rendered_centre_px[1],
+        )
+        < 3.0
+    )
 
 
 def test_bgr_input_and_non_led_rejection() -> None:
     rng = np.random.default_rng(4)
-    frame = simulate_frame(hd_camera(), [one_led()], CAMERA_UP, np.array([1.5, 1.5, 1.2]), options=SimOptions(),
-                           rng=rng)
+    frame = simulate_frame(
+        hd_camera(), [one_led()], CAMERA_UP, np.array([1.5, 1.5, 1.2]), options=SimOptions(), rng=rng
+    )
     img = frame.image.copy()
     img[50:60, 100:700] = 250  # a long bright bar (a tube light's edge): α ≈ 0.06 → rejected
     grey_blobs = detect_leds(img)

@@ -37,7 +37,9 @@ def test_dual_is_exact_on_a_flat_phone_at_every_heading(heading_deg):
         np.testing.assert_allclose(est.position_world_m, T_PAIR, atol=1e-9)
         assert abs(geometry.angle_diff_deg(est.heading_deg, heading_deg)) < 1e-9
         np.testing.assert_allclose(
-            est.R_world_cam, geometry.R_world_device_from_attitude(heading_deg) @ CAMERA_IDEAL.R_device_cam, atol=1e-12
+            est.R_world_cam,
+            geometry.R_world_device_from_attitude(heading_deg) @ CAMERA_IDEAL.R_device_cam,
+            atol=1e-12,
         )
 
 
@@ -45,7 +47,9 @@ def test_dual_theta_is_the_clockwise_image_rotation():
     # Paper A eq. 4 with their definition: θ = β − α is the clockwise angle of the image frame
     # relative to the venue; for the front camera that is the device heading + 180°
     a, b = pair_at(30.0)
-    alpha = math.atan2(b.position_world_m[1] - a.position_world_m[1], b.position_world_m[0] - a.position_world_m[0])
+    alpha = math.atan2(
+        b.position_world_m[1] - a.position_world_m[1], b.position_world_m[0] - a.position_world_m[0]
+    )
     beta = math.atan2(b.v_px - a.v_px, b.u_px - a.u_px)
     theta_cw = geometry.wrap_deg(math.degrees(beta - alpha))
     assert theta_cw == pytest.approx(geometry.wrap_deg(30.0 + 180.0))
@@ -139,4 +143,7 @@ def test_legacy_eq8_rule_over_all_headings():
     # |AB| = 1.019 m along x: θ2 passes while 2|AB||sin(β − α)| stays under ~0.6 m in each axis,
     # i.e. within ≈ ±17° of image rotations 0° and 180° (headings near 0° and 180°): Paper A §4.1's
     # "when the rotation is near 0° or 180°"
-    assert averaged and all(min(abs(geometry.angle_diff_deg(h, 0.0)), abs(geometry.angle_diff_deg(h, 180.0))) < 20.0 for h in averaged)
+    assert averaged and all(
+        min(abs(geometry.angle_diff_deg(h, 0.0)), abs(geometry.angle_diff_deg(h, 180.0))) < 20.0
+        for h in averaged
+    )

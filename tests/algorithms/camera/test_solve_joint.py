@@ -81,10 +81,10 @@ def test_joint_no_fix_lost_while_one_led_decodes_and_pose_is_best():
             continue
         frames += 1
         imu = noisy_imu(rng, psi, pitch, roll)
-        for method in err:
+        for method, errors in err.items():
             est = solve_camera_fix(obs, CAMERA, imu, method=method)
             assert est.success, (method, est.reason)
-            err[method].append(np.linalg.norm(est.position_world_m[:2] - t[:2]))
+            errors.append(np.linalg.norm(est.position_world_m[:2] - t[:2]))
     means = {m: float(np.mean(v)) for m, v in err.items()}
     # pose: ≈ 1.7 cm expected (see test_solve_pose); the paper methods ≈ 10–15 cm at these tilts
     assert means["pose"] < 0.03

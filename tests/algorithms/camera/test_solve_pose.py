@@ -37,7 +37,9 @@ CAMERA = CameraIntrinsics.from_pinhole(
 CAMERA_IDEAL = CameraIntrinsics.from_pinhole(1000.0, 1000.0, 640.0, 480.0, width_px=1280, height_px=960)
 
 
-def R_world_cam_of(heading_deg: float, pitch_deg: float, roll_deg: float, camera: CameraIntrinsics) -> np.ndarray:
+def R_world_cam_of(
+    heading_deg: float, pitch_deg: float, roll_deg: float, camera: CameraIntrinsics
+) -> np.ndarray:
     return geometry.R_world_device_from_attitude(heading_deg, pitch_deg, roll_deg) @ camera.R_device_cam
 
 
@@ -101,7 +103,9 @@ def observe(
     return out
 
 
-def noisy_imu(rng, heading_deg, pitch_deg, roll_deg, *, heading_sigma_deg=3.0, tilt_sigma_deg=0.5) -> ImuAttitude:
+def noisy_imu(
+    rng, heading_deg, pitch_deg, roll_deg, *, heading_sigma_deg=3.0, tilt_sigma_deg=0.5
+) -> ImuAttitude:
     return ImuAttitude(
         geometry.wrap_deg(heading_deg + rng.normal(0.0, heading_sigma_deg)),
         pitch_deg + rng.normal(0.0, tilt_sigma_deg),
@@ -118,7 +122,9 @@ def random_pose(rng, *, below_ceiling_m=(0.5, 2.0), max_tilt_deg=10.0):
 
 def misidentify(obs: LedObservation, led_id: int) -> LedObservation:
     """The same blob, decoded as another LED (so carrying that LED's venue position)."""
-    return LedObservation(led_id, obs.u_px, obs.v_px, obs.diameter_px, PAPER_A_LEDS[led_id].copy(), obs.diameter_m)
+    return LedObservation(
+        led_id, obs.u_px, obs.v_px, obs.diameter_px, PAPER_A_LEDS[led_id].copy(), obs.diameter_m
+    )
 
 
 # --- noise-free: the model is the simulator's, so the fix is exact ------------------------------
@@ -280,9 +286,15 @@ def test_solve_pose_led_behind_the_camera_fails():
 @pytest.mark.parametrize(
     "mutate, name",
     [
-        (lambda o: LedObservation(o.led_id, float("nan"), o.v_px, o.diameter_px, o.position_world_m, 0.2), "u_px"),
+        (
+            lambda o: LedObservation(o.led_id, float("nan"), o.v_px, o.diameter_px, o.position_world_m, 0.2),
+            "u_px",
+        ),
         (lambda o: LedObservation(o.led_id, o.u_px, o.v_px, -3.0, o.position_world_m, 0.2), "diameter_px"),
-        (lambda o: LedObservation(o.led_id, o.u_px, o.v_px, o.diameter_px, np.zeros(2), 0.2), "position_world_m"),
+        (
+            lambda o: LedObservation(o.led_id, o.u_px, o.v_px, o.diameter_px, np.zeros(2), 0.2),
+            "position_world_m",
+        ),
     ],
 )
 def test_solve_pose_malformed_input_raises_naming_the_field(mutate, name):

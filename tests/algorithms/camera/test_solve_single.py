@@ -71,18 +71,28 @@ def test_single_needs_an_upward_camera():
 def test_single_malformed_input_raises():
     good = LedObservation(5, 600.0, 500.0, 100.0, LED5.copy(), 0.2)
     with pytest.raises(ValueError, match="obs.v_px"):
-        solve_single(LedObservation(5, 600.0, float("inf"), 100.0, LED5.copy(), 0.2), CAMERA_IDEAL, ImuAttitude(0, 0, 0))
+        solve_single(
+            LedObservation(5, 600.0, float("inf"), 100.0, LED5.copy(), 0.2),
+            CAMERA_IDEAL,
+            ImuAttitude(0, 0, 0),
+        )
     with pytest.raises(ValueError, match="obs.diameter_m"):
-        solve_single(LedObservation(5, 600.0, 500.0, 100.0, LED5.copy(), 0.0), CAMERA_IDEAL, ImuAttitude(0, 0, 0))
+        solve_single(
+            LedObservation(5, 600.0, 500.0, 100.0, LED5.copy(), 0.0), CAMERA_IDEAL, ImuAttitude(0, 0, 0)
+        )
     with pytest.raises(ValueError, match="imu"):
         solve_single(good, CAMERA_IDEAL, None)
 
 
 def test_camera_intrinsics_validation():
     with pytest.raises(ValueError, match="distortion"):
-        CameraIntrinsics.from_pinhole(1000, 1000, 640, 480, width_px=1280, height_px=960, distortion=[0.1, 0.2, 0.3])
+        CameraIntrinsics.from_pinhole(
+            1000, 1000, 640, 480, width_px=1280, height_px=960, distortion=[0.1, 0.2, 0.3]
+        )
     with pytest.raises(ValueError, match="R_device_cam"):
-        CameraIntrinsics.from_pinhole(1000, 1000, 640, 480, width_px=1280, height_px=960, R_device_cam=np.diag([1, 1, -1]))
+        CameraIntrinsics.from_pinhole(
+            1000, 1000, 640, 480, width_px=1280, height_px=960, R_device_cam=np.diag([1, 1, -1])
+        )
     with pytest.raises(ValueError, match="width_px"):
         CameraIntrinsics.from_pinhole(1000, 1000, 640, 480, width_px=0, height_px=960)
     with pytest.raises(ValueError, match="K"):

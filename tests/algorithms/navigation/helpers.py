@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -52,7 +53,7 @@ def segment_on_network(graph: PathGraph, a, b, samples: int = 21) -> bool:
 
 
 def legs(waypoints):
-    return list(zip(waypoints[:-1], waypoints[1:], strict=True))
+    return list(itertools.pairwise(waypoints))
 
 
 def leg_sum(waypoints) -> float:

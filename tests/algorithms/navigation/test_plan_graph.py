@@ -7,6 +7,7 @@ Tolerances: lengths are sums of a handful of float distances, compared with 1e-9
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 
 import numpy as np
@@ -34,7 +35,7 @@ def line(*keys_xy, one_way=False):
     """A chain of nodes joined in order."""
     nodes = dict(keys_xy)
     keys = list(nodes)
-    return PathGraph(nodes, [Edge(a, b, one_way) for a, b in zip(keys[:-1], keys[1:], strict=True)])
+    return PathGraph(nodes, [Edge(a, b, one_way) for a, b in itertools.pairwise(keys)])
 
 
 def test_worked_example_matches_paper_a():
@@ -208,6 +209,7 @@ def _reference_length(graph: PathGraph, start, target) -> float:
     """Independent check: split the nearest edges into explicit nodes, then a textbook Dijkstra."""
     if math.dist(start, target) < MIN_LEG_M:
         return 0.0  # the planner's convention: already there, no legs
+
     def split(p):
         best, out = math.inf, []
         for e in graph.edges:

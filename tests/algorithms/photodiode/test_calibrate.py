@@ -33,7 +33,9 @@ def test_recovers_gain_and_order_from_noisy_survey():
     assert out.success, out.reason
     k_true = np.array([effective_gain(l, rx) for l in leds]) * counts
     m_true = np.array([l.order_m for l in leds])
-    print(f"calibration: K rel. error {np.round(out.gain_k / k_true - 1, 4)}, m error {np.round(out.order_m - m_true, 4)}")
+    print(
+        f"calibration: K rel. error {np.round(out.gain_k / k_true - 1, 4)}, m error {np.round(out.order_m - m_true, 4)}"
+    )
     # 18 points at 1 % noise: σ(ln K) and σ(m) are ~1e-2 or below; 4 % / 0.06 are > 3σ margins
     np.testing.assert_allclose(out.gain_k, k_true, rtol=0.04)
     np.testing.assert_allclose(out.order_m, m_true, atol=0.06)

@@ -26,7 +26,9 @@ from app.simulation.photodiode import (
 @pytest.mark.parametrize("degree, values", [(5, {-9, -1, 7}), (6, {-17, -1, 15})])
 def test_gold_cross_correlation_is_three_valued(degree, values):
     g = gold_codes(degree).astype(int)
-    seen = {int(g[i] @ np.roll(g[j], s)) for i in range(5) for j in range(i + 1, 6) for s in range(g.shape[1])}
+    seen = {
+        int(g[i] @ np.roll(g[j], s)) for i in range(5) for j in range(i + 1, 6) for s in range(g.shape[1])
+    }
     assert seen <= values  # §2.3: {−1, −t, t − 2}, t = 1 + 2^⌊(n+2)/2⌋
 
 
@@ -42,7 +44,9 @@ def test_walsh_rows_orthogonal_and_balanced():
 def test_drive_waveform_is_what_the_controller_plays():
     code = spreading_codes("walsh", 4, [0])[0]
     chips = chip_sequence(code)
-    wave = drive_waveform(code, chip_rate_hz=1e3, sample_rate_hz=2e3, n_periods=2, on_level_w=1.0, off_level_w=0.1)
+    wave = drive_waveform(
+        code, chip_rate_hz=1e3, sample_rate_hz=2e3, n_periods=2, on_level_w=1.0, off_level_w=0.1
+    )
     np.testing.assert_allclose(wave, np.tile(np.repeat(0.1 + 0.9 * chips, 2), 2))
     with pytest.raises(ValueError, match="sample_rate_hz"):
         drive_waveform(code, chip_rate_hz=1e3, sample_rate_hz=2.5e3, n_periods=1, on_level_w=1.0)
@@ -52,11 +56,23 @@ def test_walsh_round_trip_cancels_ambient_and_other_leds():
     rng = np.random.default_rng(7)
     leds, rx = paper_c_leds(), paper_c_receiver()
     stream = simulate_cdma_stream(
-        (1.1, 1.9, 0.8), leds, rx, rng, scheme="walsh", code_length=8, n_periods=50,
-        ambient_w=2e-5, sigma_sample_w=2e-7, off_level_fraction=0.1,
+        (1.1, 1.9, 0.8),
+        leds,
+        rx,
+        rng,
+        scheme="walsh",
+        code_length=8,
+        n_periods=50,
+        ambient_w=2e-5,
+        sigma_sample_w=2e-7,
+        off_level_fraction=0.1,
     )
-    out = despread(stream.samples, sample_rate_hz=stream.sample_rate_hz, chip_rate_hz=stream.chip_rate_hz,
-                   codes=stream.codes)
+    out = despread(
+        stream.samples,
+        sample_rate_hz=stream.sample_rate_hz,
+        chip_rate_hz=stream.chip_rate_hz,
+        codes=stream.codes,
+    )
     assert out.success
     # theory for orthogonal balanced codes: σ_a = σ · 2/sqrt(S) (§2.3: var = 4σ²/N per frame)
     sigma_theory = 2 * stream.sigma_sample_w / np.sqrt(stream.samples.size)
@@ -69,11 +85,25 @@ def test_gold_asynchronous_round_trip_finds_code_phases():
     rng = np.random.default_rng(11)
     leds, rx = paper_c_leds(), paper_c_receiver()
     stream = simulate_cdma_stream(
-        (2.2, 0.6, 1.2), leds, rx, rng, scheme="gold", code_length=31, n_periods=20, samples_per_chip=2,
-        ambient_w=1e-5, sigma_sample_w=3e-7, asynchronous=True,
+        (2.2, 0.6, 1.2),
+        leds,
+        rx,
+        rng,
+        scheme="gold",
+        code_length=31,
+        n_periods=20,
+        samples_per_chip=2,
+        ambient_w=1e-5,
+        sigma_sample_w=3e-7,
+        asynchronous=True,
     )
-    out = despread(stream.samples, sample_rate_hz=stream.sample_rate_hz, chip_rate_hz=stream.chip_rate_hz,
-                   codes=stream.codes, search_phase=True)
+    out = despread(
+        stream.samples,
+        sample_rate_hz=stream.sample_rate_hz,
+        chip_rate_hz=stream.chip_rate_hz,
+        codes=stream.codes,
+        search_phase=True,
+    )
     assert out.success
     np.testing.assert_array_equal(out.phases_samples, stream.phases_samples)
     assert np.all(np.abs(out.powers - stream.received_swing_w) < 4.5 * out.sigmas)  # as above
@@ -86,12 +116,26 @@ def test_stream_to_fix_round_trip_with_komine_noise():
     leds, rx = paper_c_leds(), paper_c_receiver()
     truth = np.array([1.2, 1.7, 0.75])
     stream = simulate_cdma_stream(
-        truth, leds, rx, rng, scheme="walsh", code_length=8, n_periods=125, samples_per_chip=4,
-        chip_rate_hz=1e6, komine=KomineNoiseParams(),
+        truth,
+        leds,
+        rx,
+        rng,
+        scheme="walsh",
+        code_length=8,
+        n_periods=125,
+        samples_per_chip=4,
+        chip_rate_hz=1e6,
+        komine=KomineNoiseParams(),
     )  # 1 ms of samples at 4 MS/s
-    out = despread(stream.samples, sample_rate_hz=stream.sample_rate_hz, chip_rate_hz=stream.chip_rate_hz,
-                   codes=stream.codes)
-    fix = solve_lsq(out.powers, leds, rx, sigmas=out.sigmas, room_size_m=PAPER_C_ROOM_SIZE_M, z_range_m=(0.0, 2.0))
+    out = despread(
+        stream.samples,
+        sample_rate_hz=stream.sample_rate_hz,
+        chip_rate_hz=stream.chip_rate_hz,
+        codes=stream.codes,
+    )
+    fix = solve_lsq(
+        out.powers, leds, rx, sigmas=out.sigmas, room_size_m=PAPER_C_ROOM_SIZE_M, z_range_m=(0.0, 2.0)
+    )
     assert fix.success, fix.reason
     err = np.linalg.norm(fix.position_m - truth)
     assert err < 4 * fix.crlb_m  # 4× the RMS bound: a single draw, ≈ 3-D Gaussian tail p < 1e-3
@@ -102,7 +146,9 @@ def test_despread_reports_short_stream_and_repeated_codes():
     short = despread(np.zeros(30), sample_rate_hz=1e3, chip_rate_hz=1e3, codes=codes)
     assert not short.success and "shorter" in short.reason
     twice = np.stack([codes[0], codes[0]])
-    out = despread(np.random.default_rng(0).normal(size=310), sample_rate_hz=1e3, chip_rate_hz=1e3, codes=twice)
+    out = despread(
+        np.random.default_rng(0).normal(size=310), sample_rate_hz=1e3, chip_rate_hz=1e3, codes=twice
+    )
     assert not out.success and "separable" in out.reason
     with pytest.raises(ValueError, match="samples"):
         despread([np.nan] * 40, sample_rate_hz=1e3, chip_rate_hz=1e3, codes=codes)

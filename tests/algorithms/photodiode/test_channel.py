@@ -50,7 +50,9 @@ def test_calibrated_gain_equals_physical_constants():
     k = 2.0 * 2.5 * 1e-4 / (2 * math.pi)  # K = P_t (m+1) A Ts g / 2π
     cal = LedEmitter(position_m=(1.0, 2.0, 3.0), gain_k=k * 1e6, order_m=1.5)  # µW units
     pts = np.random.default_rng(0).uniform([0, 0, 0], [3, 3, 2], size=(20, 3))
-    np.testing.assert_allclose(received_power(pts, [cal], rx), 1e6 * received_power(pts, [phys], rx), rtol=1e-12)
+    np.testing.assert_allclose(
+        received_power(pts, [cal], rx), 1e6 * received_power(pts, [phys], rx), rtol=1e-12
+    )
 
 
 def test_fov_and_led_back_side_give_zero():

@@ -22,8 +22,9 @@ def test_fisher_matches_reference_log_gradient():
         d2 = np.sum((p - led.position_m) ** 2)
         h = led.position_m[2] - p[2]
         # §6: ∂lnH/∂x = −(m+3)(x−x_i)/d², ∂lnH/∂z = −(m+1)/h + (m+3) h/d²  (m = 1)
-        g = pw * np.array([-4 * (p[0] - led.position_m[0]) / d2, -4 * (p[1] - led.position_m[1]) / d2,
-                           -2 / h + 4 * h / d2])
+        g = pw * np.array(
+            [-4 * (p[0] - led.position_m[0]) / d2, -4 * (p[1] - led.position_m[1]) / d2, -2 / h + 4 * h / d2]
+        )
         fisher += np.outer(g, g) / s**2
     np.testing.assert_allclose(out.fisher, fisher, rtol=1e-10)
     assert out.rms_m == pytest.approx(np.sqrt(np.trace(np.linalg.inv(fisher))), rel=1e-10)

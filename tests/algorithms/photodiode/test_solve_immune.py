@@ -26,7 +26,12 @@ PRIOR = (0.0, 2.25)  #: the same height prior for both solvers (the rectangle tw
 def test_table1_parameters_are_the_defaults():
     p = ImmuneParams()
     assert (p.population, p.chromosome_bits, p.vaccine_pool, p.max_generations) == (100, 8, 15, 100)
-    assert (p.crossover_prob, p.mutation_prob, p.similarity_threshold, p.fitness_tolerance_m) == (0.5, 0.2, 0.5, 1e-4)
+    assert (p.crossover_prob, p.mutation_prob, p.similarity_threshold, p.fitness_tolerance_m) == (
+        0.5,
+        0.2,
+        0.5,
+        1e-4,
+    )
 
 
 def test_single_point_and_timing():
@@ -38,8 +43,10 @@ def test_single_point_and_timing():
     elapsed_ms = (time.perf_counter() - t0) * 1e3
     assert fix.success, fix.reason
     err = np.linalg.norm(fix.position_m - truth)
-    print(f"immune single fix: {elapsed_ms:.0f} ms, {fix.iterations} generations, {fix.function_evaluations} "
-          f"evaluations, error {err * 100:.2f} cm, fitness {fix.residual:.1e} m")
+    print(
+        f"immune single fix: {elapsed_ms:.0f} ms, {fix.iterations} generations, {fix.function_evaluations} "
+        f"evaluations, error {err * 100:.2f} cm, fitness {fix.residual:.1e} m"
+    )
     assert err < 0.10  # 8-bit grid + ±0.5 % correction slack: a few cm; 10 cm would be a broken search
     again = solve_immune(p, leds, rx, room_size_m=ROOM, rng=np.random.default_rng(1), z_range_m=PRIOR)
     np.testing.assert_array_equal(again.position_m, fix.position_m)  # all randomness from the Generator
@@ -66,8 +73,10 @@ def test_error_grows_with_height_and_lsq_beats_it():
         errors[name] = (np.array(imm), np.array(lsq))
     imm_low, lsq_low = errors["low"]
     imm_high, _ = errors["high"]
-    print(f"immune mean error at 0.5 m {imm_low.mean() * 100:.2f} cm, at 2.0 m {imm_high.mean() * 100:.2f} cm; "
-          f"lsq at 0.5 m {lsq_low.mean() * 100:.3f} cm")
+    print(
+        f"immune mean error at 0.5 m {imm_low.mean() * 100:.2f} cm, at 2.0 m {imm_high.mean() * 100:.2f} cm; "
+        f"lsq at 0.5 m {lsq_low.mean() * 100:.3f} cm"
+    )
     assert np.median(imm_high) > np.median(imm_low)  # Paper C: error grows with height
     assert lsq_low.size == low.shape[0]
     assert lsq_low.mean() <= 0.5 * imm_low.mean()
@@ -87,6 +96,12 @@ def test_failures_and_malformed_input():
     with pytest.raises(ValueError, match="rng"):
         solve_immune(np.ones(4) * 1e-6, leds, rx, room_size_m=ROOM, rng=None)
     # inconsistent powers: the best fitness stays far above the acceptance threshold
-    bad = solve_immune(np.array([1e-4, 1e-9, 1e-4, 1e-9]), leds, rx, room_size_m=ROOM, rng=np.random.default_rng(0),
-                       params=ImmuneParams(max_generations=10))
+    bad = solve_immune(
+        np.array([1e-4, 1e-9, 1e-4, 1e-9]),
+        leds,
+        rx,
+        room_size_m=ROOM,
+        rng=np.random.default_rng(0),
+        params=ImmuneParams(max_generations=10),
+    )
     assert not bad.success and "no convergence" in bad.reason

@@ -3,7 +3,6 @@ calibrated units, a blocked LED among 5, degenerate and malformed input, timing.
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 
@@ -58,8 +57,16 @@ def test_error_tracks_the_crlb():
     """Seeded Monte Carlo at 40 dB per-LED SNR: RMS error / sqrt(tr CRLB) over 6 points × 60 trials."""
     rng = np.random.default_rng(2024)
     leds, rx = paper_c_leds(), paper_c_receiver()
-    points = np.array([[0.5, 0.5, 0.25], [1.5, 1.0, 0.5], [2.5, 2.0, 0.75], [1.0, 1.5, 1.0], [2.0, 2.5, 0.5],
-                       [1.5, 1.5, 0.25]])
+    points = np.array(
+        [
+            [0.5, 0.5, 0.25],
+            [1.5, 1.0, 0.5],
+            [2.5, 2.0, 0.75],
+            [1.0, 1.5, 1.0],
+            [2.0, 2.5, 0.5],
+            [1.5, 1.5, 0.25],
+        ]
+    )
     ratios = []
     for truth in points:
         p0 = received_power(truth, leds, rx)[0]
@@ -67,7 +74,9 @@ def test_error_tracks_the_crlb():
         bound = position_crlb(truth, leds, rx, sig).rms_m
         errs = []
         for _ in range(60):
-            fix = solve_lsq(p0 + sig * rng.standard_normal(4), leds, rx, sigmas=sig, room_size_m=ROOM, z_range_m=PRIOR)
+            fix = solve_lsq(
+                p0 + sig * rng.standard_normal(4), leds, rx, sigmas=sig, room_size_m=ROOM, z_range_m=PRIOR
+            )
             assert fix.success, fix.reason
             errs.append(np.sum((fix.position_m - truth) ** 2))
         ratios.append(np.sqrt(np.mean(errs)) / bound)
@@ -118,8 +127,10 @@ def test_calibrated_gains_in_arbitrary_units():
     from app.algorithms.photodiode.channel import effective_gain
 
     counts_per_w = 3.7e9  # ADC counts per watt
-    cal = tuple(LedEmitter(position_m=l.position_m, gain_k=effective_gain(l, rx) * counts_per_w, order_m=1.0)
-                for l in base)
+    cal = tuple(
+        LedEmitter(position_m=l.position_m, gain_k=effective_gain(l, rx) * counts_per_w, order_m=1.0)
+        for l in base
+    )
     truth = np.array([2.4, 0.8, 1.1])
     fix = solve_lsq(received_power(truth, base, rx)[0] * counts_per_w, cal, rx, room_size_m=ROOM)
     assert fix.success
@@ -155,13 +166,29 @@ def test_reflection_bias_set_aside_with_robust_loss_available():
     assert fix.success and list(fix.set_aside) == [4]
     from app.algorithms.photodiode.solve_lsq import LsqParams
 
-    robust = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM,
-                       params=LsqParams(loss="soft_l1", consensus=False), z_range_m=PRIOR)
+    robust = solve_lsq(
+        s.measured[0],
+        leds,
+        rx,
+        sigmas=s.sigmas[0],
+        room_size_m=ROOM,
+        params=LsqParams(loss="soft_l1", consensus=False),
+        z_range_m=PRIOR,
+    )
     assert robust.success and not robust.set_aside
-    plain = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM, z_range_m=PRIOR,
-                      params=LsqParams(consensus=False, max_reduced_chi2=1e9))
+    plain = solve_lsq(
+        s.measured[0],
+        leds,
+        rx,
+        sigmas=s.sigmas[0],
+        room_size_m=ROOM,
+        z_range_m=PRIOR,
+        params=LsqParams(consensus=False, max_reduced_chi2=1e9),
+    )
     err, err_plain = (np.linalg.norm(f.position_m - truth) for f in (robust, plain))
-    print(f"+25 % reflection on the centre LED, no consensus: soft_l1 {err * 100:.2f} cm, plain {err_plain * 100:.2f} cm")
+    print(
+        f"+25 % reflection on the centre LED, no consensus: soft_l1 {err * 100:.2f} cm, plain {err_plain * 100:.2f} cm"
+    )
     # measured 9.5 vs 22.5 cm: the robust loss down-weights but does not remove the outlier (consensus does)
     assert err < 0.6 * err_plain
 
@@ -173,7 +200,9 @@ def test_degenerate_and_failing_inputs_are_reported():
     fix = solve_lsq(p, line, rx, room_size_m=ROOM)
     assert not fix.success and "collinear" in fix.reason and fix.position_m is None
     leds = paper_c_leds()
-    out_of_view = solve_lsq(received_power([1.5, 1.5, 4.5], leds, rx)[0], leds, rx)  # above the LEDs: all zero
+    out_of_view = solve_lsq(
+        received_power([1.5, 1.5, 4.5], leds, rx)[0], leds, rx
+    )  # above the LEDs: all zero
     assert not out_of_view.success and "0 LED(s) with signal" in out_of_view.reason
     some = received_power([1.0, 1.0, 1.0], leds, rx)[0]
     some[[0, 1]] = [0.0, -1e-9]
@@ -206,7 +235,9 @@ def test_two_leds_with_a_known_height() -> None:
     edge = solve_lsq(p[:2], leds[:2], receiver, sigmas=s[:2], height_m=0.75, room_size_m=(3, 3, 4))
     assert edge.success and np.linalg.norm(edge.position_m[:2] - truth[:2]) < 0.04
     # LEDs (0,0) and (3,3): the mirror about the diagonal is inside the room → no guess
-    diagonal = solve_lsq(p[[0, 2]], [leds[0], leds[2]], receiver, sigmas=s[[0, 2]], height_m=0.75, room_size_m=(3, 3, 4))
+    diagonal = solve_lsq(
+        p[[0, 2]], [leds[0], leds[2]], receiver, sigmas=s[[0, 2]], height_m=0.75, room_size_m=(3, 3, 4)
+    )
     assert not diagonal.success and "ambiguous" in diagonal.reason and "off the line" in diagonal.reason
     one = solve_lsq(p[:1], leds[:1], receiver, sigmas=s[:1], height_m=0.75, room_size_m=(3, 3, 4))
     assert not one.success and "need ≥ 2" in one.reason

@@ -41,9 +41,13 @@ def test_noisy_baseline_error_is_measured():
     grid = paper_c_test_grid()
     grid = grid[grid[:, 2] <= 1.25]
     s = simulate_powers(grid, leds, rx, rng, snr_db=40.0)
-    errs = [np.linalg.norm(solve_trilateration(p, leds, rx, z_range_m=(0.0, 2.0)).position_m - t)
-            for p, t in zip(s.measured, grid)]
-    print(f"trilateration at 40 dB, heights ≤ 1.25 m: mean {np.mean(errs) * 100:.2f} cm, max {np.max(errs) * 100:.2f} cm")
+    errs = [
+        np.linalg.norm(solve_trilateration(p, leds, rx, z_range_m=(0.0, 2.0)).position_m - t)
+        for p, t in zip(s.measured, grid)
+    ]
+    print(
+        f"trilateration at 40 dB, heights ≤ 1.25 m: mean {np.mean(errs) * 100:.2f} cm, max {np.max(errs) * 100:.2f} cm"
+    )
     assert np.mean(errs) < 0.10  # a baseline: a few cm expected at 40 dB; 10 cm flags a broken inversion
 
 
