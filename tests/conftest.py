@@ -11,13 +11,12 @@ import os
 import shutil
 import uuid
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import Engine, text
+from sqlalchemy import text
 
 from app.config import Settings
 from app.main import create_app
@@ -25,16 +24,10 @@ from app.persistence import migrate
 from app.persistence.base import Base
 from app.persistence.session import make_engine, make_session_factory, session_scope
 from app.services import api_keys
+from tests.helpers.database import Database, Keys
 
 POSTGRES_URL = os.environ.get("VLP_TEST_POSTGRES_URL")
 BACKENDS = ["sqlite"] + (["postgresql"] if POSTGRES_URL else [])
-
-
-@dataclass
-class Database:
-    backend: str
-    url: str
-    engine: Engine
 
 
 def _postgres_schema_url(base_url: str, schema: str) -> str:
@@ -101,13 +94,6 @@ def settings(database: Database) -> Settings:
 def client(settings: Settings) -> Iterator[TestClient]:
     with TestClient(create_app(settings)) as test_client:
         yield test_client
-
-
-@dataclass
-class Keys:
-    admin: dict[str, str]
-    device: dict[str, str]
-    viewer: dict[str, str]
 
 
 @pytest.fixture

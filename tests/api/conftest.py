@@ -1,4 +1,4 @@
-"""API-test helpers: a venue with a small LED map, and a snapshot to prove nothing changed."""
+"""API-test fixtures: a venue with a small LED map."""
 
 from __future__ import annotations
 
@@ -7,20 +7,8 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from tests.conftest import Keys
-
-PROBLEM_JSON = "application/problem+json"
-
-
-def led(x: float, y: float, beacon: int, **extra: Any) -> dict[str, Any]:
-    return {
-        "x_m": x,
-        "y_m": y,
-        "z_m": 2.65,
-        "diameter_m": 0.2,
-        "beacon": {"scheme": "manchester", "value": beacon},
-        **extra,
-    }
+from tests.helpers.api import led
+from tests.helpers.database import Keys
 
 
 @pytest.fixture
@@ -40,21 +28,3 @@ def venue(client: TestClient, keys: Keys) -> dict[str, Any]:
     )
     assert put.status_code == 200, put.text
     return venue
-
-
-def snapshot(client: TestClient, keys: Keys, venue_id: int) -> tuple[str, Any, Any]:
-    """Everything stored about a venue: its record, its LED map and the map's ETag."""
-    record = client.get(f"/v1/venues/{venue_id}", headers=keys.viewer).json()
-    leds = client.get(f"/v1/venues/{venue_id}/leds", headers=keys.viewer)
-    return leds.headers["etag"], record, leds.json()
-
-
-def assert_problem(response: Any, status: int, detail_contains: str | None = None) -> dict[str, Any]:
-    assert response.status_code == status, response.text
-    assert response.headers["content-type"].startswith(PROBLEM_JSON)
-    body = response.json()
-    assert body["status"] == status
-    assert body["type"].startswith("https://") and body["title"] and body["detail"]
-    if detail_contains is not None:
-        assert detail_contains in body["detail"], body["detail"]
-    return body

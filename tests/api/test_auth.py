@@ -8,8 +8,8 @@ from app.config import Settings
 from app.main import create_app
 from app.persistence.session import make_session_factory, session_scope
 from app.services import api_keys
-from tests.api.conftest import assert_problem
-from tests.conftest import Keys
+from tests.helpers.api import assert_problem
+from tests.helpers.database import Keys
 
 VENUE = {"name": "v", "size_x_m": 1, "size_y_m": 1, "size_z_m": 1}
 

@@ -17,8 +17,8 @@ from app.persistence.session import make_session_factory, session_scope
 from app.services.demo import load_demo
 from app.simulation.camera import SimOptions, hd_camera, simulate_frame
 from app.simulation.scenes import paper_a_room
-from tests.api.conftest import assert_problem
-from tests.conftest import Keys
+from tests.helpers.api import assert_problem
+from tests.helpers.database import Keys
 
 CAMERA = hd_camera()
 # 1.5 cm: the pose solver's fixes on these frames are sub-centimetre (bench: mean < 1 cm at ≥ 2 LEDs);

@@ -4,23 +4,8 @@ from __future__ import annotations
 
 from fastapi.testclient import TestClient
 
-from tests.api.conftest import assert_problem
-from tests.conftest import Keys
-
-PIXEL_FRONT = {
-    "name": "Pixel front",
-    "width_px": 2448,
-    "height_px": 3264,
-    "fx_px": 2600,
-    "fy_px": 2600,
-    "cx_px": 1224,
-    "cy_px": 1632,
-    "distortion": [0.05, -0.02, 0, 0, 0],
-    "row_time_us": 10.0,
-    "exposure_us": 100,
-    "R_device_cam": [[-1, 0, 0], [0, -1, 0], [0, 0, 1]],
-    "mirrored": True,
-}
+from tests.helpers.api import PIXEL_FRONT, assert_problem
+from tests.helpers.database import Keys
 
 
 def test_camera_profile_crud(client: TestClient, keys: Keys) -> None:

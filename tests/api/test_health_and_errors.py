@@ -9,8 +9,8 @@ from fastapi.testclient import TestClient
 
 from app.config import Settings
 from app.main import create_app
-from tests.api.conftest import assert_problem
-from tests.conftest import Keys
+from tests.helpers.api import assert_problem
+from tests.helpers.database import Keys
 
 
 def test_healthz_and_readyz(client: TestClient) -> None:

@@ -10,8 +10,8 @@ from fastapi.testclient import TestClient
 
 from app.persistence.session import make_session_factory, session_scope
 from app.services.demo import load_demo
-from tests.api.conftest import assert_problem, snapshot
-from tests.conftest import Keys
+from tests.helpers.api import assert_problem, snapshot
+from tests.helpers.database import Keys
 
 
 @pytest.fixture

@@ -8,8 +8,8 @@ from fastapi.testclient import TestClient
 
 from app.config import Settings
 from app.main import create_app
-from tests.api.conftest import assert_problem, led, snapshot
-from tests.conftest import Keys
+from tests.helpers.api import assert_problem, led, snapshot
+from tests.helpers.database import Keys
 
 HUGE = 10**30
 
@@ -140,7 +140,7 @@ def test_led_patch_follows_the_post_rules(client: TestClient, keys: Keys, venue:
 
 
 def test_stereo_rig_patch_keeps_a_baseline(client: TestClient, keys: Keys) -> None:
-    from tests.api.test_cameras import PIXEL_FRONT
+    from tests.helpers.api import PIXEL_FRONT
 
     left = client.post("/v1/camera-profiles", json={**PIXEL_FRONT, "name": "l"}, headers=keys.admin).json()
     right = client.post("/v1/camera-profiles", json={**PIXEL_FRONT, "name": "r"}, headers=keys.admin).json()

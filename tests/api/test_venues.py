@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from fastapi.testclient import TestClient
 
-from tests.api.conftest import assert_problem, led, snapshot
-from tests.conftest import Keys
+from tests.helpers.api import assert_problem, led, snapshot
+from tests.helpers.database import Keys
 
 
 def test_create_read_update_delete_venue(client: TestClient, keys: Keys) -> None:

@@ -8,7 +8,7 @@ from sqlalchemy import inspect
 
 from app.persistence import migrate
 from app.persistence.base import Base
-from tests.conftest import Database
+from tests.helpers.database import Database
 
 
 def _diff(database: Database) -> list:

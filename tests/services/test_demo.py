@@ -6,7 +6,7 @@ from fastapi.testclient import TestClient
 
 from app.persistence.session import make_session_factory, session_scope
 from app.services.demo import load_demo
-from tests.conftest import Database
+from tests.helpers.database import Database
 
 
 def test_demo_loads_three_venues_and_keys_that_work(database: Database, client: TestClient) -> None:

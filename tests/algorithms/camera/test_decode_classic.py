@@ -7,8 +7,7 @@ import numpy as np
 from app.algorithms.beacons import manchester
 from app.algorithms.camera.decode_classic import decode_classic
 from app.simulation.camera import SimOptions
-from tests.algorithms.camera.test_decode_fwr import striped_blob
-from tests.algorithms.camera.test_decode_robust import frames, ids, rate
+from tests.helpers.camera_frames import frames, ids, rate, striped_blob
 
 
 def test_clean_stripes_decode() -> None:

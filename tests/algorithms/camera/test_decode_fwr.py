@@ -6,19 +6,9 @@ import numpy as np
 
 from app.algorithms.beacons import manchester
 from app.algorithms.camera.decode_fwr import classify_stripes, decode_fwr, single_header_code_table
-from app.algorithms.camera.results import LedBlob
 from app.algorithms.camera.stripes import cyclic_runs_from_slots
 from app.simulation.camera import SimOptions
-from tests.algorithms.camera.test_decode_robust import frames, ids, rate
-
-
-def striped_blob(slots: np.ndarray, rows_per_slot: float, n_rows: int, phase_slots: float) -> LedBlob:
-    """Test scaffold: a rectangular lamp whose rows sample the slot signal (no exposure blur)."""
-    k = (np.arange(n_rows) / rows_per_slot + phase_slots).astype(int) % slots.size
-    col = np.where(slots[k] == 1, 220, 15).astype(np.uint8)
-    sub = np.repeat(col[:, None], 41, axis=1)
-    mask = np.ones_like(sub, dtype=bool)
-    return LedBlob(20, n_rows / 2, n_rows, 1.0, 20, n_rows / 2, (0, 0, 41, n_rows), sub, mask)
+from tests.helpers.camera_frames import frames, ids, rate, striped_blob
 
 
 def test_step7_ratios() -> None:

@@ -11,59 +11,20 @@ import dataclasses
 import numpy as np
 import pytest
 
-from app.algorithms.beacons.waveform import extended_waveform, paper_a_waveform, tone_waveform
+from app.algorithms.beacons.waveform import paper_a_waveform
 from app.algorithms.camera.decode_classic import decode_classic
 from app.algorithms.camera.decode_fwr import decode_fwr
 from app.algorithms.camera.decode_robust import decode_robust
 from app.algorithms.camera.detect import detect_leds
 from app.algorithms.camera.results import LedBlob
-from app.simulation.camera import SimLed, SimOptions, paper_a_front_camera, simulate_frame
+from app.simulation.camera import SimLed, SimOptions, simulate_frame
 from app.simulation.scenes import PAPER_A_CEILING_M, paper_a_room
-
-CAMERA_UP = np.eye(3)
-CAM = paper_a_front_camera()
-ROOM_CODEBOOK = [("manchester", i) for i in range(1, 10)]
-LED_XY = np.array([1.484, 1.578])
-
-
-def lamp(scheme: str, value: int) -> SimLed:
-    wave = {"manchester": paper_a_waveform, "manchester_ext": extended_waveform, "tone": tone_waveform}[
-        scheme
-    ](value)
-    return SimLed(1, np.array([*LED_XY, PAPER_A_CEILING_M]), 0.20, wave, scheme, value)
-
-
-def frames(
-    scheme: str,
-    values: list[int],
-    *,
-    seed: int,
-    options: SimOptions,
-    exposure_s: float = 100e-6,
-    distances_m: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0),
-):
-    """Yield (true value, blob or None) for one frame per (value, distance), camera jittered ±0.15 m."""
-    rng = np.random.default_rng(seed)
-    cam = dataclasses.replace(CAM, exposure_s=exposure_s)
-    for i, value in enumerate(values):
-        d = distances_m[i % len(distances_m)]
-        t = np.array([*(LED_XY + rng.uniform(-0.15, 0.15, 2)), PAPER_A_CEILING_M - d])
-        frame = simulate_frame(cam, [lamp(scheme, value)], CAMERA_UP, t, options=options, rng=rng)
-        blobs = detect_leds(frame.image)
-        yield value, (blobs[0] if blobs else None)
-
-
-def rate(results: list[bool]) -> float:
-    return sum(results) / len(results)
+from tests.helpers.camera_frames import CAM, CAMERA_UP, ROOM_CODEBOOK, frames, ids, rate
 
 
 def robust(blob: LedBlob | None, codebook=ROOM_CODEBOOK, **kw):
     assert blob is not None
     return decode_robust(blob, row_time_s=CAM.row_time_s, codebook=codebook, **kw)
-
-
-def ids(n: int, seed: int) -> list[int]:
-    return [int(v) for v in np.random.default_rng(seed).integers(1, 10, n)]
 
 
 def test_no_blur_round_trip() -> None:

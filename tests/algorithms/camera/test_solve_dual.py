@@ -16,7 +16,7 @@ from app.algorithms.camera.solve_dual import (
     solve_dual,
     solve_dual_legacy,
 )
-from tests.algorithms.camera.test_solve_pose import CAMERA_IDEAL, PAPER_A_LEDS, observe
+from tests.helpers.camera_poses import CAMERA_IDEAL, PAPER_A_LEDS, observe
 
 # camera 1.5 m below the ceiling between LEDs 4 and 5 (1.019 m apart along venue x)
 T_PAIR = np.array([0.975, 1.578, 1.15])

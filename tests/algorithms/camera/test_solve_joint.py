@@ -7,7 +7,7 @@ import pytest
 
 from app.algorithms.camera.intrinsics import ImuAttitude
 from app.algorithms.camera.solve_joint import rank_by_centrality, solve_camera_fix
-from tests.algorithms.camera.test_solve_pose import (
+from tests.helpers.camera_poses import (
     CAMERA,
     CAMERA_IDEAL,
     POSES,

@@ -11,7 +11,7 @@ from app.algorithms import geometry
 from app.algorithms.camera.intrinsics import CameraIntrinsics, ImuAttitude
 from app.algorithms.camera.results import LedObservation
 from app.algorithms.camera.solve_single import solve_single
-from tests.algorithms.camera.test_solve_pose import CAMERA_IDEAL, PAPER_A_LEDS, observe
+from tests.helpers.camera_poses import CAMERA_IDEAL, PAPER_A_LEDS, observe
 
 LED5 = PAPER_A_LEDS[5]
 

@@ -9,7 +9,7 @@ import pytest
 
 from app.algorithms.navigation import Edge, PathGraph, grid_graph, grid_lines_from_leds, validate_graph
 from app.simulation.scenes import paper_a_room
-from tests.algorithms.navigation.helpers import LED, XS, YS
+from tests.helpers.navigation import LED, XS, YS
 
 SQUARE = {"a": (0.0, 0.0), "b": (1.0, 0.0), "c": (1.0, 1.0), "d": (0.0, 1.0)}
 

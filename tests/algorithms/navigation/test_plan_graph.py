@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from app.algorithms.navigation import Edge, GraphIndex, PathGraph, grid_graph, plan_graph, plan_grid
 from app.algorithms.navigation.results import MIN_LEG_M
-from tests.algorithms.navigation.helpers import (
+from tests.helpers.navigation import (
     LED,
     XS,
     YS,

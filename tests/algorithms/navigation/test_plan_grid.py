@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from app.algorithms.navigation import COMPASS_CASES, grid_case, grid_graph, plan_grid
-from tests.algorithms.navigation.helpers import LED, XS, YS, leg_sum, legs, segment_on_network
+from tests.helpers.navigation import LED, XS, YS, leg_sum, legs, segment_on_network
 
 X1, X2, X3 = XS
 Y1, Y2, Y3 = YS

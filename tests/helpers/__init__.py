@@ -1,0 +1,1 @@
+"""Helpers shared by tests: plain functions and types, imported by tests and conftest files alike."""
