@@ -66,6 +66,24 @@ def wrap_deg(angle_deg: float) -> float:
     return 0.0 if wrapped >= 360.0 else wrapped
 
 
+def venue_heading_from_compass(compass_heading_deg: float, y_axis_azimuth_deg: float) -> float:
+    """Venue heading (clockwise from venue +y, [0, 360)) of a compass heading (clockwise from north).
+
+    The venue's +y axis has compass heading ``y_axis_azimuth_deg``, so ψ_venue = ψ_compass − azimuth.
+    """
+    return wrap_deg(compass_heading_deg - y_axis_azimuth_deg)
+
+
+def compass_from_venue_heading(venue_heading_deg: float, y_axis_azimuth_deg: float) -> float:
+    """Compass heading (clockwise from north, [0, 360)) of a venue heading: ψ_compass = ψ_venue + azimuth."""
+    return wrap_deg(venue_heading_deg + y_axis_azimuth_deg)
+
+
+def heading_of_direction_deg(dx_m: float, dy_m: float) -> float:
+    """Heading (deg, clockwise from venue +y seen from above, [0, 360)) of the floor direction (dx, dy)."""
+    return wrap_deg(math.degrees(math.atan2(dx_m, dy_m)))
+
+
 def angle_diff_deg(a_deg: float, b_deg: float) -> float:
     """Signed smallest difference a − b in (−180, 180]."""
     d = math.fmod(a_deg - b_deg, 360.0)
@@ -129,7 +147,7 @@ def heading_of_device(R_world_device: ArrayLike) -> float:
     """Heading (deg) of the device +y axis projected on the floor, clockwise from venue +y."""
     R = np.asarray(R_world_device, dtype=float)
     forward_world = R[:, 1]
-    return wrap_deg(math.degrees(math.atan2(forward_world[0], forward_world[1])))
+    return heading_of_direction_deg(float(forward_world[0]), float(forward_world[1]))
 
 
 def camera_matrix(fx_px: float, fy_px: float, cx_px: float, cy_px: float) -> FloatArray:

@@ -32,30 +32,29 @@ import cv2
 import numpy as np
 
 from app.algorithms import geometry
-from app.algorithms.beacons.waveform import waveform_for_beacon
 from app.algorithms.camera.detect import detect_leds
+from app.algorithms.camera.frames import decode_frame
 from app.algorithms.camera.intrinsics import CameraIntrinsics, ImuAttitude
-from app.bench.report import fmt, machine_facts, summarize, table, write_json
-from app.services.camera_fixes import (
-    MapLed,
+from app.algorithms.camera.pipeline import (
+    Decoder,
+    Solver,
     decode_blob,
-    detect_and_decode,
-    run_camera_pipeline,
-    solve_candidates,
+    detect_and_match,
+    run_on_prepared_frame,
+    solve_matched,
 )
-from app.services.frames import decode_frame
+from app.bench.report import fmt, machine_facts, summarize, table, write_json
 from app.simulation.camera import (
     CameraModel,
-    SimLed,
     SimOptions,
     hd_camera,
     paper_a_front_camera,
     simulate_frame,
 )
-from app.simulation.scenes import Scene, paper_a_room
+from app.simulation.scenes import paper_a_room, scene_leds
 
-DECODERS = ("robust", "fwr", "classic")
-SOLVERS = ("pose", "dual", "dual_legacy", "single")
+DECODERS: tuple[Decoder, ...] = ("robust", "fwr", "classic")
+SOLVERS: tuple[Solver, ...] = ("pose", "dual", "dual_legacy", "single")
 DISTANCES_M = (0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0, 2.25, 2.5, 2.65)
 TARGET_LED = 5
 HEADING_SIGMA_DEG = 2.5
@@ -73,24 +72,6 @@ class BenchConfig:
 
 
 SMOKE = BenchConfig(frames_per_distance=2, poses=6, timing_frames=2, http_requests_per_client=1)
-
-
-def scene_leds(scene: Scene) -> tuple[list[SimLed], list[MapLed]]:
-    """The scene's LEDs for the simulator and as the service's LED map (ids 1..N in scene order)."""
-    sim, mapped = [], []
-    for led_id, led in enumerate(scene.leds, start=1):
-        position = np.array([led.x_m, led.y_m, led.z_m])
-        sim.append(
-            SimLed(
-                led_id=led_id, position_world_m=position, diameter_m=led.diameter_m,
-                waveform=waveform_for_beacon(led.beacon_scheme, led.beacon_value),
-                beacon_scheme=led.beacon_scheme, beacon_value=led.beacon_value,
-            )
-        )  # fmt: skip
-        mapped.append(
-            MapLed(led_id, led.beacon_scheme, led.beacon_value, led.x_m, led.y_m, led.z_m, led.diameter_m)
-        )
-    return sim, mapped
 
 
 def intrinsics_of(camera: CameraModel) -> CameraIntrinsics:
@@ -213,16 +194,16 @@ def bench_positioning(config: BenchConfig, rng: np.random.Generator) -> dict[str
             no_led_in_view += 1
             continue
         imu = _noisy_imu(rng, heading, pitch, roll)
-        blobs, _, candidates, _ = detect_and_decode(
+        matched = detect_and_match(
             frame.image, camera.row_time_s, camera.exposure_s, map_leds, decoder="robust"
         )
         record: dict[str, Any] = {
             "tilt_deg": math.hypot(pitch, roll),
             "visible": len(frame.visible_leds),
-            "decoded": len(candidates),
+            "decoded": len(matched.candidates),
         }
         for solver in SOLVERS:
-            estimate = solve_candidates(len(blobs), candidates, intrinsics, imu, solver)  # type: ignore[arg-type]
+            estimate = solve_matched(matched, intrinsics, imu, solver)
             if estimate.success and estimate.position_world_m is not None:
                 error = np.asarray(estimate.position_world_m) - position
                 record[solver] = {
@@ -282,7 +263,7 @@ def bench_timing(config: BenchConfig, rng: np.random.Generator) -> dict[str, Any
                 for raw, jpeg, imu in frames:
                     start = time.perf_counter()
                     grey = raw if encoding == "raw" else decode_frame(jpeg, max_pixels=10**9).grey
-                    run_camera_pipeline(grey, intrinsics, camera.row_time_s, camera.exposure_s, map_leds, imu,
+                    run_on_prepared_frame(grey, intrinsics, camera.row_time_s, camera.exposure_s, map_leds, imu,
                                         decoder=decoder, solver="pose")  # fmt: skip
                     times.append((time.perf_counter() - start) * 1000.0)
                 rows.append(
@@ -353,7 +334,7 @@ def bench_http(config: BenchConfig, rng: np.random.Generator, workdir: Path) -> 
         R_world_cam = front_camera_rotation(heading, 0.0, 0.0)
         frame = simulate_frame(camera, sim_leds, R_world_cam, position, options=SimOptions(), rng=rng)
         _, jpeg = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, 90])
-        compass = geometry.wrap_deg(heading + scene.y_axis_azimuth_deg)
+        compass = geometry.compass_from_venue_heading(heading, scene.y_axis_azimuth_deg)
         imu = {"heading_deg": round(compass, 3), "pitch_deg": 0, "roll_deg": 0}
         params = json.dumps({"camera_profile_id": profile_id, "imu": imu})
         bodies.append(_multipart(jpeg.tobytes(), params))

@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 
 from app.algorithms.photodiode.crlb import position_crlb
+from app.algorithms.photodiode.pipeline import run_pd_solver
 from app.bench.report import fmt, machine_facts, summarize, table, write_json
-from app.services.pd_fixes import run_pd_solver
 from app.simulation.photodiode import paper_c_leds, paper_c_receiver, paper_c_test_grid, simulate_powers
 
 SOLVERS = ("immune", "lsq", "trilateration")

@@ -1,265 +1,61 @@
-"""Photodiode (RSS) fixes and LED calibration: LED map → Lambertian emitters → solver → fix dict.
+"""Photodiode (RSS) fixes and LED calibration.
 
-A request carries either per-LED powers (by LED id or beacon) or a raw sample stream that is despread
-with the LEDs' CDMA codes. Powers are in watts for LEDs described by physical constants (transmit
-power + Lambertian order), or in any consistent unit for LEDs that carry a calibrated gain K.
+A fix reads the venue snapshot in one short transaction and runs the pure pipeline
+:func:`app.algorithms.photodiode.pipeline.locate_from_powers` (despread or select → emitters → solve).
+Calibration fits each LED's gain K and Lambertian order m from a survey at known positions and stores
+them in the LED map.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from sqlalchemy.orm import Session
 
-from app.algorithms import geometry
+from app.algorithms.fix import Fix
 from app.algorithms.photodiode.calibrate import calibrate_leds
-from app.algorithms.photodiode.cdma import despread, spreading_codes
-from app.algorithms.photodiode.channel import LedEmitter, Receiver, lambertian_order
-from app.algorithms.photodiode.crlb import position_crlb
-from app.algorithms.photodiode.results import RssSolverResult
-from app.algorithms.photodiode.solve_immune import solve_immune
-from app.algorithms.photodiode.solve_lsq import solve_lsq
-from app.algorithms.photodiode.solve_trilateration import solve_trilateration
+from app.algorithms.photodiode.channel import LedEmitter
+from app.algorithms.photodiode.pipeline import PdOptions, PowerReading, SampleStream, locate_from_powers
 from app.errors import InvalidInput, NotFound
-from app.persistence.models import Led, Venue
-from app.services.fix_records import fix_record, uncertainty_from_covariance
 from app.services.leds import get_led_map
+from app.services.snapshots import as_domain_errors, load_venue_snapshot, read_transaction
 from app.services.venues import IfMatch, claim_map_version
 
-PdSolver = Literal["lsq", "immune", "trilateration"]
-#: a receiver whose height nobody states is taken to be carried at most this high (m): the height prior
-#: that resolves the mirror ("twin") solution of LEDs at the corners of a rectangle; see solve_lsq
-DEFAULT_MAX_RECEIVER_HEIGHT_M = 2.5
 #: the LED schema's limit on a Lambertian order: a calibrated order must fit in the map it is stored in
 MAX_CALIBRATED_ORDER = 200.0
 
 
 @dataclass(frozen=True)
-class PowerReading:
-    led_id: int | None
-    beacon: tuple[str, int] | None
-    power: float
-    sigma: float | None = None
-
-
-@dataclass(frozen=True)
-class SampleStream:
-    sample_rate_hz: float
-    chip_rate_hz: float
-    values: Sequence[float]
-    code_scheme: Literal["walsh", "gold"] = "walsh"
-    code_length: int = 8
-    asynchronous: bool = False
-
-
-@dataclass(frozen=True)
 class PdFixParams:
+    """A photodiode fix request: per-LED readings or a raw stream, the receiver and solver options."""
+
     readings: Sequence[PowerReading] = ()
     stream: SampleStream | None = None
-    receiver: Receiver = field(default_factory=Receiver)
-    solver: PdSolver = "lsq"
-    known_height_m: float | None = None
-    max_height_m: float | None = None
-    pitch_deg: float | None = None
-    roll_deg: float | None = None
-    seed: int | None = None
+    options: PdOptions = field(default_factory=PdOptions)
     device_id: str | None = None
     timestamp: datetime | None = None
 
 
-def emitter_for(led: Led) -> LedEmitter:
-    """The LED map entry as a Lambertian emitter; a calibrated gain K (and order) overrides the physics."""
-    if led.calibrated_gain is not None:
-        order = led.calibrated_order if led.calibrated_order is not None else _order_of(led)
-        return LedEmitter(position_m=np.array([led.x_m, led.y_m, led.z_m]), normal=np.array(led.facing),
-                          order_m=order, gain_k=led.calibrated_gain, code_index=led.cdma_code_index)  # fmt: skip
-    if led.tx_power_w is None:
-        raise InvalidInput(
-            f"LED {led.id} has neither tx_power_w nor a calibrated gain: set one of them (PATCH the LED, "
-            "or calibrate the venue) before photodiode fixes can use it"
-        )
-    return LedEmitter(position_m=np.array([led.x_m, led.y_m, led.z_m]), normal=np.array(led.facing),
-                      power_w=led.tx_power_w, order_m=_order_of(led), code_index=led.cdma_code_index)  # fmt: skip
-
-
-def _order_of(led: Led) -> float:
-    if led.lambertian_order is not None:
-        return led.lambertian_order
-    if led.half_power_angle_deg is not None:
-        return lambertian_order(led.half_power_angle_deg)  # Paper C eq. 2: m = −ln 2 / ln cos θ½
-    return 1.0  # θ½ = 60°, Paper C Table 1
-
-
-def locate_from_pd(session: Session, venue_id: int, params: PdFixParams) -> dict[str, Any]:
+def locate_from_pd(session: Session, venue_id: int, params: PdFixParams) -> Fix:
+    """Run the photodiode pipeline on the venue's current LED map."""
     received_at = datetime.now(UTC)
     clock = time.perf_counter()
-    timings: dict[str, float] = {}
-    venue, leds = get_led_map(session, venue_id)
-    if params.known_height_m is not None and not 0 <= params.known_height_m < venue.size_z_m:
-        raise InvalidInput(f"known_height_m must lie within the venue's height 0–{venue.size_z_m} m")
-
-    if params.stream is not None:
-        used_leds, powers, sigmas = _despread(leds, params.stream)
-        timings["despread_ms"] = (time.perf_counter() - clock) * 1000
-    else:
-        used_leds, powers, sigmas = _match_readings(venue, leds, params.readings)
-    emitters = [emitter_for(led) for led in used_leds]
-    session.close()
-
-    R_world_device = None
-    if params.pitch_deg is not None or params.roll_deg is not None:
-        # heading does not change the receiver normal (device +z): any heading will do
-        R_world_device = geometry.R_world_device_from_attitude(
-            0.0, params.pitch_deg or 0.0, params.roll_deg or 0.0
-        )
-    room = (venue.size_x_m, venue.size_y_m, venue.size_z_m)
-    z_high = min(params.max_height_m or DEFAULT_MAX_RECEIVER_HEIGHT_M, venue.size_z_m)
-    start = time.perf_counter()
-    result = run_pd_solver(
-        params.solver, powers, emitters, params.receiver, sigmas=sigmas, height_m=params.known_height_m,
-        R_world_device=R_world_device, room_size_m=room, z_range_m=(0.0, z_high), seed=params.seed,
-    )  # fmt: skip
-    timings["solve_ms"] = (time.perf_counter() - start) * 1000
-    timings["total_ms"] = (time.perf_counter() - clock) * 1000
-    return fix_from_rss(result, venue=venue, leds=used_leds, powers=powers, sigmas=sigmas, timings=timings,
-                        emitters=emitters, receiver=params.receiver, known_height=params.known_height_m is not None,
-                        R_world_device=R_world_device, timestamp=params.timestamp or received_at,
-                        device_id=params.device_id)  # fmt: skip
-
-
-def run_pd_solver(
-    solver: PdSolver,
-    powers: np.ndarray,
-    emitters: Sequence[LedEmitter],
-    receiver: Receiver,
-    *,
-    sigmas: np.ndarray | None,
-    height_m: float | None,
-    R_world_device: np.ndarray | None,
-    room_size_m: tuple[float, float, float],
-    z_range_m: tuple[float, float] | None,
-    seed: int | None = None,
-) -> RssSolverResult:
-    """One solver on one set of powers (benchmarks call this too, so they time what the service runs)."""
-    if solver == "lsq":
-        return solve_lsq(powers, list(emitters), receiver, sigmas=sigmas, height_m=height_m,
-                         R_world_device=R_world_device, room_size_m=room_size_m, z_range_m=z_range_m)  # fmt: skip
-    if solver == "trilateration":
-        return solve_trilateration(powers, list(emitters), receiver, height_m=height_m, z_range_m=z_range_m)
-    rng = np.random.default_rng(seed)
-    return solve_immune(
-        powers, list(emitters), receiver, room_size_m=room_size_m, rng=rng, z_range_m=z_range_m
+    with read_transaction(session):
+        venue = load_venue_snapshot(session, venue_id)
+    load_map_ms = (time.perf_counter() - clock) * 1000
+    with as_domain_errors():
+        fix = locate_from_powers(venue, params.options, readings=params.readings, stream=params.stream)
+    timings = {"load_map_ms": load_map_ms, **fix.timings_ms, "total_ms": (time.perf_counter() - clock) * 1000}
+    return dataclasses.replace(
+        fix, timings_ms=timings, device_id=params.device_id, timestamp=params.timestamp or received_at
     )
-
-
-def _match_readings(
-    venue: Venue, leds: Sequence[Led], readings: Sequence[PowerReading]
-) -> tuple[list[Led], np.ndarray, np.ndarray | None]:
-    by_id = {led.id: led for led in leds}
-    by_beacon = {(led.beacon_scheme, led.beacon_value): led for led in leds}
-    chosen: list[Led] = []
-    for i, reading in enumerate(readings):
-        led = by_id.get(reading.led_id) if reading.led_id is not None else by_beacon.get(reading.beacon)  # type: ignore[arg-type]
-        if led is None:
-            what = f"LED {reading.led_id}" if reading.led_id is not None else f"beacon {reading.beacon}"
-            raise NotFound(f"measurements[{i}]: {what} is not in the LED map of venue {venue.id}")
-        if any(c.id == led.id for c in chosen):
-            raise InvalidInput(f"measurements[{i}]: LED {led.id} is measured twice")
-        chosen.append(led)
-    powers = np.array([r.power for r in readings], dtype=float)
-    given = [r.sigma is not None for r in readings]
-    if any(given) and not all(given):
-        raise InvalidInput("give a sigma for every measurement or for none")
-    sigmas = np.array([r.sigma for r in readings], dtype=float) if all(given) and readings else None
-    return chosen, powers, sigmas
-
-
-def _despread(leds: Sequence[Led], stream: SampleStream) -> tuple[list[Led], np.ndarray, np.ndarray]:
-    coded = [led for led in leds if led.cdma_code_index is not None]
-    if not coded:
-        raise InvalidInput(
-            "no LED of this venue has a cdma_code_index, so a sample stream cannot be despread"
-        )
-    if stream.sample_rate_hz % stream.chip_rate_hz > 1e-9 * stream.sample_rate_hz:
-        raise InvalidInput("sample_rate_hz must be an integer multiple of chip_rate_hz")
-    try:
-        codes = spreading_codes(
-            stream.code_scheme, stream.code_length, [led.cdma_code_index for led in coded]
-        )
-    except ValueError as error:
-        raise InvalidInput(f"stream codes: {error}") from error
-    try:
-        result = despread(
-            np.asarray(stream.values, dtype=float), sample_rate_hz=stream.sample_rate_hz,
-            chip_rate_hz=stream.chip_rate_hz, codes=codes, search_phase=stream.asynchronous,
-        )  # fmt: skip
-    except (ValueError, OverflowError) as error:
-        raise InvalidInput(f"the sample stream could not be despread: {error}") from error
-    if not result.success or result.powers is None or result.sigmas is None:
-        raise InvalidInput(f"the sample stream could not be despread: {result.reason}")
-    if not (
-        np.all(np.isfinite(result.powers))
-        and np.all(np.isfinite(result.sigmas))
-        and np.all(result.sigmas > 0)
-    ):
-        raise InvalidInput(
-            "the sample stream carries no usable LED signal (constant, dark or saturated samples): "
-            "its despread powers have no finite, positive noise estimate"
-        )
-    return coded, result.powers, result.sigmas
-
-
-def fix_from_rss(
-    result: RssSolverResult,
-    *,
-    venue: Venue,
-    leds: Sequence[Led],
-    powers: np.ndarray,
-    sigmas: np.ndarray | None,
-    timings: dict[str, float],
-    emitters: Sequence[LedEmitter],
-    receiver: Receiver,
-    known_height: bool,
-    R_world_device: np.ndarray | None,
-    timestamp: datetime,
-    device_id: str | None,
-) -> dict[str, Any]:
-    uncertainty: dict[str, Any] = {}
-    if result.success and result.position_m is not None:
-        if result.covariance_m2 is not None:
-            uncertainty = uncertainty_from_covariance(result.covariance_m2)
-        if sigmas is not None:
-            bound = position_crlb(result.position_m, list(emitters), receiver, sigmas, known_height=known_height,
-                                  R_world_device=R_world_device)  # fmt: skip
-            if math.isfinite(bound.rms_m):
-                uncertainty["crlb_m"] = bound.rms_m
-    observed = []
-    for index, led in enumerate(leds):
-        reason = result.set_aside.get(index)
-        power = float(powers[index])
-        sigma = None if sigmas is None else float(sigmas[index])
-        observed.append(
-            {
-                "led_id": led.id,
-                "beacon": {"scheme": led.beacon_scheme, "value": led.beacon_value},
-                "used": bool(result.success and reason is None),
-                "rejected_reason": reason,
-                "power": power,
-                "power_sigma": sigma,
-                "snr_db": 20 * math.log10(power / sigma) if sigma and sigma > 0 and power > 0 else None,
-            }
-        )
-    return fix_record(
-        venue=venue, modality="pd", method=result.method, success=result.success, reason=result.reason,
-        position_m=result.position_m, uncertainty=uncertainty, residual=result.residual, leds=observed,
-        timings_ms=timings, timestamp=timestamp, device_id=device_id,
-    )  # fmt: skip
 
 
 # --- calibration -----------------------------------------------------------------------------------

@@ -1,6 +1,6 @@
 """Rolling-shutter frame simulator: grey frames of beacon LEDs with exact ground truth.
 
-Model (physics-reference §1), per LED:
+Model (docs/physics.md §1), per LED:
 
 1. **Geometry** — the lamp is a flat disc of its real diameter facing ``facing_world`` (default straight
    down). 256 rim points are projected with :func:`app.algorithms.geometry.project_points` (pinhole +
@@ -12,7 +12,7 @@ Model (physics-reference §1), per LED:
    exposure it moves |(du, dv)|·exposure_s px (motion blur). An extra blur of a given length along a
    given image direction can be added to emulate hand shake.
 3. **Optical blur** — a Gaussian PSF (σ px) on the coverage, *before* the temporal model
-   (physics-reference §1.5): light from the lamp spreads over neighbouring pixels, but each pixel row
+   (docs/physics.md §1.5): light from the lamp spreads over neighbouring pixels, but each pixel row
    still integrates during its own window.
 4. **Rolling shutter** — row v integrates the LED waveform over ``[t0 + v·t_row, t0 + v·t_row + T_exp]``
    (§1.1), computed exactly with :meth:`BeaconWaveform.mean_level`; t0 = frame start + the LED's own
@@ -71,7 +71,7 @@ class CameraModel:
     distortion : ndarray of shape (0,), (4,), (5,), (8,), (12,) or (14,)
         OpenCV distortion coefficients.
     row_time_s : float
-        Delay between the exposure starts of consecutive rows (s), physics-reference §1.2.
+        Delay between the exposure starts of consecutive rows (s), docs/physics.md §1.2.
     exposure_s : float
         Exposure time of each row (s), §1.3.
     name : str
@@ -118,7 +118,7 @@ class CameraModel:
 
 
 def _focal_from_hfov(width_px: int, hfov_deg: float) -> float:
-    # physics-reference §3.1: f_x = (W/2) / tan(HFOV/2)
+    # docs/physics.md §3.1: f_x = (W/2) / tan(HFOV/2)
     return (width_px / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
 
 
@@ -132,7 +132,7 @@ def paper_a_front_camera() -> CameraModel:
     * **Focal length**: ≈ 77° horizontal FOV across the 3264 px side (typical of phone front cameras;
       not stated by the paper, [U]) → f = 1632 / tan(38.5°) ≈ 2052 px.
     * **Row time**: 15 µs [U] — 2448 rows in ≈ 37 ms, i.e. full-resolution readout at ~27 fps; within the
-      10–21 µs of the still-capture modes in physics-reference §1.2 (Lumia 21 µs, iPhone 5 18 µs).
+      10–21 µs of the still-capture modes in docs/physics.md §1.2 (Lumia 21 µs, iPhone 5 18 µs).
       An 80 µs slot spans 5.3 rows.
     * **Exposure**: 100 µs (Paper A Table 1). No distortion (a calibrated, undistorted model).
     """
@@ -153,7 +153,7 @@ def paper_a_front_camera() -> CameraModel:
 def hd_camera() -> CameraModel:
     """A 1080p30 phone video camera: 1920×1080, 65° HFOV → f ≈ 1508 px, row time 25 µs, exposure 100 µs.
 
-    Focal length and row time are physics-reference §7's defaults (§1.2: 24–30 µs measured for
+    Focal length and row time are docs/physics.md §7's defaults (§1.2: 24–30 µs measured for
     1080p30 phones); exposure 100 µs as in Paper A. No distortion.
     """
     width, height = 1920, 1080
@@ -221,7 +221,7 @@ class SimLed:
 
 @dataclass(frozen=True)
 class SimOptions:
-    """Image-formation settings; defaults follow physics-reference §7 unless noted.
+    """Image-formation settings; defaults follow docs/physics.md §7 unless noted.
 
     Attributes
     ----------

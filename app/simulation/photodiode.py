@@ -155,7 +155,7 @@ def simulate_cdma_stream(
     blocked_led: int | None = None,
     blocked_fraction: float = 0.0,
 ) -> CdmaStream:
-    """Sum of every LED's drive waveform × its channel gain + ambient + Gaussian noise (physics-reference §2.3).
+    """Sum of every LED's drive waveform × its channel gain + ambient + Gaussian noise (docs/physics.md §2.3).
 
     Each LED plays the code of its ``code_index`` (or its position in ``leds`` when None). Noise per
     sample: ``sigma_sample_w`` or, with ``komine``, the Komine σ at the sample bandwidth B = f_s / 2 with

@@ -20,6 +20,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from app.algorithms.beacons.waveform import waveform_for_beacon
+from app.algorithms.venue import MapLed, VenueSnapshot
+from app.simulation.camera import SimLed
+
 
 @dataclass(frozen=True)
 class SceneLed:
@@ -150,3 +156,43 @@ def paper_c_room() -> Scene:
 
 def demo_scenes() -> tuple[Scene, ...]:
     return (paper_a_room(), paper_b_corridor(), paper_c_room())
+
+
+def scene_snapshot(scene: Scene, *, venue_id: int = 1, map_version: int = 1) -> VenueSnapshot:
+    """The scene as the pipelines see a stored venue: LED ids 1..N in scene order."""
+    leds = tuple(
+        MapLed(
+            id=led_id,
+            beacon_scheme=led.beacon_scheme,
+            beacon_value=led.beacon_value,
+            x_m=led.x_m,
+            y_m=led.y_m,
+            z_m=led.z_m,
+            diameter_m=led.diameter_m,
+            tx_power_w=led.tx_power_w,
+            half_power_angle_deg=led.half_power_angle_deg,
+            cdma_code_index=led.cdma_code_index,
+        )
+        for led_id, led in enumerate(scene.leds, start=1)
+    )
+    return VenueSnapshot(
+        id=venue_id, map_version=map_version, size_x_m=scene.size_x_m, size_y_m=scene.size_y_m,
+        size_z_m=scene.size_z_m, y_axis_azimuth_deg=scene.y_axis_azimuth_deg, leds=leds,
+    )  # fmt: skip
+
+
+def scene_leds(scene: Scene) -> tuple[list[SimLed], list[MapLed]]:
+    """The scene's LEDs for the camera simulator and as the pipelines' LED map (ids 1..N in scene order)."""
+    mapped = list(scene_snapshot(scene).leds)
+    sim = [
+        SimLed(
+            led_id=led.id,
+            position_world_m=np.array([led.x_m, led.y_m, led.z_m]),
+            diameter_m=led.diameter_m,
+            waveform=waveform_for_beacon(led.beacon_scheme, led.beacon_value),
+            beacon_scheme=led.beacon_scheme,
+            beacon_value=led.beacon_value,
+        )
+        for led in mapped
+    ]
+    return sim, mapped

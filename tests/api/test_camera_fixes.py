@@ -12,11 +12,10 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.algorithms import geometry
-from app.bench.camera import scene_leds
 from app.persistence.session import make_session_factory, session_scope
 from app.services.demo import load_demo
 from app.simulation.camera import SimOptions, hd_camera, simulate_frame
-from app.simulation.scenes import paper_a_room
+from app.simulation.scenes import paper_a_room, scene_leds
 from tests.helpers.api import assert_problem
 from tests.helpers.database import Keys
 

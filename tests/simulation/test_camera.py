@@ -193,7 +193,7 @@ def test_tone_stripe_period_in_rows(frequency_hz):
     idx = np.nonzero((column[:-1] < mid) & (column[1:] >= mid))[0]
     crossings = idx + (mid - column[idx]) / (column[idx + 1] - column[idx])
     period_rows = np.diff(crossings).mean()
-    expected = 1.0 / (frequency_hz * cam.row_time_s)  # physics-reference §1.1: 1/(f·t_row)
+    expected = 1.0 / (frequency_hz * cam.row_time_s)  # docs/physics.md §1.1: 1/(f·t_row)
     # crossing interpolation on 8-bit codes is good to ~0.1 row per crossing; 1 % of ≥ 10 rows is ample
     assert period_rows == pytest.approx(expected, rel=1e-2)
 

@@ -66,6 +66,10 @@ _CRC4_POLY = 0b0011
 #: allowed id lengths of the extended format
 MIN_ID_BITS = 1
 MAX_ID_BITS = 32
+#: ids (inclusive) Paper A's format carries: 8 data bits, 0–255 (the service's ``manchester`` scheme)
+MANCHESTER_ID_RANGE = (0, (1 << PAPER_A_DATA_BITS) - 1)
+#: ids (inclusive) the extended format carries at the default id length, 0–65535 (``manchester_ext``)
+MANCHESTER_EXT_ID_RANGE = (0, (1 << DEFAULT_ID_BITS) - 1)
 
 
 def _as_int(value: object, name: str) -> int:

@@ -1,9 +1,9 @@
 """Frequency-ID ("tone") beacons, Luxapose style.
 
-Each LED plays a square wave at its own frequency (Kuo et al., MobiCom 2014; physics-reference
+Each LED plays a square wave at its own frequency (Kuo et al., MobiCom 2014; docs/physics.md
 §1.4): typically 1–8 kHz, spaced ≥ 200 Hz apart (Rajagopal et al., IPSN 2014), 50 % duty by default.
 A rolling-shutter camera turns it into horizontal stripes with a period of ``1 / (f · row_time_s)``
-rows (physics-reference §1.1), attenuated by the exposure box filter: the fundamental's amplitude is
+rows (docs/physics.md §1.1), attenuated by the exposure box filter: the fundamental's amplitude is
 multiplied by ``|sinc(f · exposure_s)|`` (§1.3).
 
 A tone is written as a short periodic slot pattern: ``k`` high slots then ``n − k`` low slots with
@@ -22,11 +22,13 @@ from numpy.typing import NDArray
 DEFAULT_DUTY = 0.5
 #: longest slot pattern used to represent a duty cycle (duty resolution 1 %)
 MAX_TONE_SLOTS = 100
-#: recommended tone band (physics-reference §7: 2–8 kHz; Luxapose warns above 7 kHz)
+#: recommended tone band (docs/physics.md §7: 2–8 kHz; Luxapose warns above 7 kHz)
 RECOMMENDED_MIN_HZ = 1_000.0
 RECOMMENDED_MAX_HZ = 8_000.0
-#: minimum channel spacing of Rajagopal et al. (physics-reference §1.4)
+#: minimum channel spacing of Rajagopal et al. (docs/physics.md §1.4)
 RECOMMENDED_SPACING_HZ = 200.0
+#: frequencies (inclusive, integer Hz) a tone beacon may be given; the recommended band above decodes best
+TONE_FREQUENCY_RANGE_HZ = (100, 50_000)
 
 
 def _check_frequency(frequency_hz: float) -> float:
@@ -86,7 +88,7 @@ def tone_slot_time_s(frequency_hz: float, n_slots: int) -> float:
 
 
 def stripe_period_rows(frequency_hz: float, row_time_s: float) -> float:
-    """Stripe period of a tone in image rows: 1 / (f · t_row) (physics-reference §1.1)."""
+    """Stripe period of a tone in image rows: 1 / (f · t_row) (docs/physics.md §1.1)."""
     f = _check_frequency(frequency_hz)
     if not row_time_s > 0:
         raise ValueError(f"row_time_s must be positive, got {row_time_s!r}")
@@ -96,7 +98,7 @@ def stripe_period_rows(frequency_hz: float, row_time_s: float) -> float:
 def exposure_attenuation(frequency_hz: float, exposure_s: float) -> float:
     """Amplitude factor of a tone's fundamental after the exposure box filter: |sinc(f·T_exp)|.
 
-    Physics-reference §1.3: ``|H(f)| = |sin(π f T)/(π f T)|``; first null at f = 1/T.
+    docs/physics.md §1.3: ``|H(f)| = |sin(π f T)/(π f T)|``; first null at f = 1/T.
     """
     f = _check_frequency(frequency_hz)
     if not exposure_s > 0:
@@ -117,7 +119,7 @@ def tone_frequency_plan_hz(
     Raises
     ------
     ValueError
-        If the plan would exceed ``high_hz`` or the spacing is below 200 Hz (physics-reference §1.4).
+        If the plan would exceed ``high_hz`` or the spacing is below 200 Hz (docs/physics.md §1.4).
     """
     if int(count) < 1:
         raise ValueError(f"count must be ≥ 1, got {count}")

@@ -3,7 +3,7 @@
 A :class:`BeaconWaveform` is what a transmitter controller plays (one period of slots, repeated
 forever, each slot lasting ``slot_time_s``) and what the frame simulator integrates: a
 rolling-shutter row sees the waveform's time-average over its exposure window
-(physics-reference §1.1, ``I_k ∝ ∫ s(t) dt`` over ``[t_k, t_k + T_exp]``).
+(docs/physics.md §1.1, ``I_k ∝ ∫ s(t) dt`` over ``[t_k, t_k + T_exp]``).
 """
 
 from __future__ import annotations
@@ -20,6 +20,12 @@ FloatArray = NDArray[np.float64]
 
 #: schemes :func:`waveform_for_beacon` understands (same names as app.services.beacons)
 SCHEMES = ("manchester", "manchester_ext", "tone")
+#: the values (inclusive) a beacon of each scheme carries: an id, or the tone frequency in Hz
+VALUE_RANGES: dict[str, tuple[int, int]] = {
+    "manchester": manchester.MANCHESTER_ID_RANGE,
+    "manchester_ext": manchester.MANCHESTER_EXT_ID_RANGE,
+    "tone": tone.TONE_FREQUENCY_RANGE_HZ,
+}
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,7 +112,7 @@ class BeaconWaveform:
 
         Uses the closed-form cumulative integral of the periodic piecewise-constant signal
         ``F(t) = q·S + F_period(r)`` with ``t = q·P + r`` and ``S`` the on-time per period
-        (physics-reference §1.1: a row integrates ``s(t)`` over its exposure window). Intervals may
+        (docs/physics.md §1.1: a row integrates ``s(t)`` over its exposure window). Intervals may
         start at any time (negative too) and span any number of periods. A zero-length interval
         returns the instantaneous level at its start.
 

@@ -1,6 +1,6 @@
 """Our default beacon decoder: matched filtering of the whole blob against the venue's codebook.
 
-Model (physics-reference §1.1): row k of the lamp integrates the drive waveform s(t) over its
+Model (docs/physics.md §1.1): row k of the lamp integrates the drive waveform s(t) over its
 exposure window, I_k = a · (1/T_exp) ∫_{t_k}^{t_k + T_exp} s(t) dt + b with t_k = φ + k · t_row, where
 the phase φ (the controller is not synchronised), the gain a and the offset b (ambient) are unknown.
 Optical blur does not smear the stripes (every pixel of a row integrates during the same window), so
@@ -26,7 +26,7 @@ Decoding (Manchester schemes):
    (by more than ``min_margin``), the lamp is sending something else — an id outside the venue, or a
    mis-read (for ``manchester_ext`` the CRC-4 tells which) — and the reading is rejected.
 
-Tone scheme: the stripe period in rows is 1 / (f · t_row) (physics-reference §1.1), so the frequency
+Tone scheme: the stripe period in rows is 1 / (f · t_row) (docs/physics.md §1.1), so the frequency
 is the peak of the profile's periodogram (Hann window, fine frequency grid, parabolic refinement),
 converted to Hz with ``row_time_s``. The nearest codebook tone within ``tone_tolerance`` (relative) is
 taken; none within it → rejected as an unknown tone; two within it → ambiguous.
@@ -121,7 +121,7 @@ def _mean_levels(
 ) -> FloatArray:
     """Exact mean level of several slot patterns over the windows ``[t0_s, t1_s]``.
 
-    The closed form of :meth:`BeaconWaveform.mean_level` (physics-reference §1.1) vectorised over
+    The closed form of :meth:`BeaconWaveform.mean_level` (docs/physics.md §1.1) vectorised over
     patterns that share one slot count and slot time: a codebook group, or every bit-flip trial.
 
     Parameters

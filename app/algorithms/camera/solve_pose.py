@@ -25,7 +25,7 @@ Starts (closed form)
 --------------------
 * 1 LED: attitude from the IMU (heading required), bearing b from the undistorted centre, range
   from the diameter: the model scales as 1/range along a ray, so r = d_model(b)/d_observed —
-  physics-reference §3.2 steps 1–4.
+  docs/physics.md §3.2 steps 1–4.
 * 2 LEDs: tilt from the IMU levels both rays, m_i = (w_x, w_y)/w_z of the levelled ray w_i; with
   h_i = z_i − z_cam, |P_B − P_A|_xy = |h_B m_B − h_A m_A| (a quadratic in h_A), and the heading is
   the angle between the venue baseline and the levelled image baseline — so the magnetic heading is
@@ -103,7 +103,7 @@ def _prepare(observations: Sequence[LedObservation], camera: CameraIntrinsics, d
     D = np.array([o.diameter_m for o in observations], dtype=float)
     uv = np.array([[o.u_px, o.v_px] for o in observations], dtype=float).reshape(-1, 2)
     d = np.array([o.diameter_px for o in observations], dtype=float)
-    # physics-reference §3.1: undo Brown–Conrady distortion → normalised pinhole coordinates
+    # docs/physics.md §3.1: undo Brown–Conrady distortion → normalised pinhole coordinates
     xy = geometry.undistort_pixels(uv, camera.K, camera.distortion)
     J_pix = np.tile(np.diag([camera.fx_px, camera.fy_px]), (len(ids), 1, 1))
     if camera.distortion.size and np.any(camera.distortion != 0) and len(ids):
@@ -306,7 +306,7 @@ def _start_single(data: _Data, i: int, camera: CameraIntrinsics, imu: ImuAttitud
     R = imu.R_world_device() @ camera.R_device_cam
     ray = np.array([data.xy_norm[i, 0], data.xy_norm[i, 1], 1.0])
     b = ray / np.linalg.norm(ray)  # unit bearing in the camera frame
-    b_world = R @ b  # physics-reference §3.2 step 2: b = R·K⁻¹·[u, v, 1]ᵀ
+    b_world = R @ b  # docs/physics.md §3.2 step 2: b = R·K⁻¹·[u, v, 1]ᵀ
     if b_world[2] <= 0:
         return f"LED {data.ids[i]} is not above the camera for the IMU attitude (its ray points down)"
     # the diameter model scales as 1/range along a fixed ray: d(r·b) = d(b)/r  →  r = d(b)/d_observed
@@ -314,7 +314,7 @@ def _start_single(data: _Data, i: int, camera: CameraIntrinsics, imu: ImuAttitud
         _disc_diameter_px(b[None], R, data.D_m[i : i + 1], data.J_pix[i : i + 1], data.diameter_model)[0]
     )
     r_m = d_unit / data.d_px[i]
-    # physics-reference §3.2 step 3: p = p_LED − r·b_world
+    # docs/physics.md §3.2 step 3: p = p_LED − r·b_world
     t = data.P_world_m[i] - r_m * b_world
     return np.array(
         [*t, math.radians(imu.heading_deg), math.radians(imu.pitch_deg), math.radians(imu.roll_deg)]
@@ -368,7 +368,7 @@ def _start_pnp(data: _Data, idx: np.ndarray, camera: CameraIntrinsics) -> list[n
 
     3 points: all P3P (AP3P) solutions — up to 4, the IMU priors / diameters pick one later.
     ≥ 4 points: SQPnP (globally optimal) plus both IPPE solutions (ceiling LEDs are coplanar;
-    physics-reference §3.3).
+    docs/physics.md §3.3).
     """
     obj = data.P_world_m[idx].reshape(-1, 1, 3).astype(np.float64)
     img = data.xy_norm[idx].reshape(-1, 1, 2).astype(np.float64)

@@ -18,6 +18,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from app.algorithms import geometry
+
 Point = tuple[float, float]
 
 #: legs shorter than this (m) are dropped when a route is assembled (float noise, not movement)
@@ -137,13 +139,12 @@ def failure(planner: str, reason: str) -> Route:
 
 def heading_deg(a: Point, b: Point) -> float:
     """Heading of the leg a → b, degrees clockwise from venue +y seen from above, [0, 360)."""
-    h = math.degrees(math.atan2(b[0] - a[0], b[1] - a[1])) % 360.0
-    return 0.0 if h >= 360.0 else h
+    return geometry.heading_of_direction_deg(b[0] - a[0], b[1] - a[1])
 
 
 def compass_word(heading: float, y_axis_azimuth_deg: float = 0.0) -> str:
     """8-point compass word for a venue heading given the compass bearing of venue +y."""
-    bearing = (y_axis_azimuth_deg + heading) % 360.0
+    bearing = geometry.compass_from_venue_heading(heading, y_axis_azimuth_deg)
     return _COMPASS_8[int(((bearing + 22.5) % 360.0) // 45.0) % 8]
 
 
@@ -222,8 +223,7 @@ def build_steps(waypoints: Sequence[Point], y_axis_azimuth_deg: float = 0.0) -> 
 
 def _wrap180(deg: float) -> float:
     """Wrap an angle to (−180, 180] degrees."""
-    w = (deg + 180.0) % 360.0 - 180.0
-    return 180.0 if w == -180.0 else w
+    return geometry.angle_diff_deg(deg, 0.0)
 
 
 def success_route(

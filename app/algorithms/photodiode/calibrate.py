@@ -1,6 +1,6 @@
 """Per-LED calibration of the gain K and Lambertian order m from a survey at known positions.
 
-Model (physics-reference §2.1 with K absorbing P_t, A, Ts, g and any unit): ``P = K cos^m(φ) cos(ψ) / d²``.
+Model (docs/physics.md §2.1 with K absorbing P_t, A, Ts, g and any unit): ``P = K cos^m(φ) cos(ψ) / d²``.
 Taking logs makes it linear in (ln K, m)::
 
     ln P − ln cos ψ + 2 ln d = ln K + m ln cos φ

@@ -1,4 +1,4 @@
-"""CDMA separation of the LEDs at one photodiode (physics-reference §2.3; Paper C §2.1, §3.1).
+"""CDMA separation of the LEDs at one photodiode (docs/physics.md §2.3; Paper C §2.1, §3.1).
 
 Codes
 -----

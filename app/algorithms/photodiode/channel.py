@@ -1,11 +1,11 @@
-"""Lambertian line-of-sight channel between ceiling LEDs and a photodiode (physics-reference §2.1).
+"""Lambertian line-of-sight channel between ceiling LEDs and a photodiode (docs/physics.md §2.1).
 
 Model
 -----
 For an LED at ``s`` with unit normal ``n_L`` and a receiver at ``r`` with unit normal ``n_R``, let
 ``v = r − s`` (LED → receiver) and ``d = |v|``. The irradiance angle φ at the LED and the incidence
 angle ψ at the photodiode satisfy ``cos φ = n_L·v / d`` and ``cos ψ = −n_R·v / d``. The DC gain is
-(Kahn & Barry 1997; Paper C eq. 1; physics-reference §2.1)::
+(Kahn & Barry 1997; Paper C eq. 1; docs/physics.md §2.1)::
 
     H(0) = (m+1) A / (2π d²) · cos^m(φ) · Ts · g(ψ) · cos(ψ)     for 0 ≤ ψ ≤ Ψc and cos φ > 0
     H(0) = 0                                                      otherwise
@@ -158,7 +158,7 @@ class Receiver:
         Refractive index n of an ideal CPC, gain g = n²/sin²Ψc; None means no concentrator (g = 1,
         Paper C's G(φ) = 1).
     responsivity_a_per_w : float
-        O/E conversion γ (A/W); Komine: 0.53 (physics-reference §2.2). Only the noise model uses it.
+        O/E conversion γ (A/W); Komine: 0.53 (docs/physics.md §2.2). Only the noise model uses it.
     """
 
     area_m2: float = 1e-4
@@ -183,10 +183,10 @@ class Receiver:
 
     @property
     def concentrator_gain(self) -> float:
-        """g(ψ) inside the FOV: n²/sin²Ψc for an ideal CPC, else 1 (physics-reference §2.1)."""
+        """g(ψ) inside the FOV: n²/sin²Ψc for an ideal CPC, else 1 (docs/physics.md §2.1)."""
         if self.concentrator_index is None:
             return 1.0
-        # physics-reference §2.1: g = n² / sin²(Ψc)
+        # docs/physics.md §2.1: g = n² / sin²(Ψc)
         return self.concentrator_index**2 / math.sin(math.radians(self.fov_deg)) ** 2
 
     @property
@@ -406,7 +406,7 @@ def received_power(
     receiver_normal: ArrayLike | None = None,
     R_world_device: ArrayLike | None = None,
 ) -> FloatArray:
-    """Received optical power from every LED at every receiver position (physics-reference §2.1).
+    """Received optical power from every LED at every receiver position (docs/physics.md §2.1).
 
     Parameters
     ----------

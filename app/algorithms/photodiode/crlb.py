@@ -1,4 +1,4 @@
-"""Cramér–Rao lower bound on an RSS position fix (physics-reference §6).
+"""Cramér–Rao lower bound on an RSS position fix (docs/physics.md §6).
 
 Measurement per LED i: ``y_i = P_i(p) + n_i`` with ``n_i ~ N(0, σ_i²)`` independent (power-domain noise;
 for Komine noise use :attr:`~.noise.NoiseBudget.sigma_power_w`). The Fisher information is::

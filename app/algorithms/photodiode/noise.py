@@ -1,6 +1,6 @@
 """Photodiode receiver noise after Komine & Nakagawa (IEEE T-CE 50(1), 2004) and SNR-targeted noise.
 
-Komine's model (physics-reference §2.2), currents in A, variances in A²::
+Komine's model (docs/physics.md §2.2), currents in A, variances in A²::
 
     σ²_shot    = 2 q γ P_total B + 2 q I_bg I2 B
     σ²_thermal = (8π k T / G) η A I2 B² + (16π² k T Γ / g_m) η² A² I3 B³
@@ -14,7 +14,7 @@ Bandwidth choice
 ----------------
 For an RSS measurement the relevant bandwidth is the post-correlation (post-integration) one, not the
 communication bandwidth: an integrate-and-dump over ``T_int`` has a noise-equivalent bandwidth of
-``B = 1/(2 T_int)`` (physics-reference §2.2 and §2.3), e.g. T_int = 1 ms → B = 500 Hz. Komine's own
+``B = 1/(2 T_int)`` (docs/physics.md §2.2 and §2.3), e.g. T_int = 1 ms → B = 500 Hz. Komine's own
 examples use B = 100 MHz; pass ``bandwidth_hz`` explicitly to reproduce them.
 
 SNR convention (Paper C eq. 8)
@@ -43,7 +43,7 @@ BOLTZMANN_J_PER_K = 1.380649e-23
 
 @dataclass(frozen=True)
 class KomineNoiseParams:
-    """Komine & Nakagawa (2004) receiver noise parameters; defaults from physics-reference §2.2 / §7.
+    """Komine & Nakagawa (2004) receiver noise parameters; defaults from docs/physics.md §2.2 / §7.
 
     The responsivity γ and the detector area A come from :class:`~.channel.Receiver`.
     """
@@ -106,7 +106,7 @@ def komine_noise(
     params: KomineNoiseParams = KomineNoiseParams(),
     shot_power: str = "total",
 ) -> NoiseBudget:
-    """Shot + thermal noise per LED after Komine & Nakagawa 2004 (physics-reference §2.2).
+    """Shot + thermal noise per LED after Komine & Nakagawa 2004 (docs/physics.md §2.2).
 
     Parameters
     ----------

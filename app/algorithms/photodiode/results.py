@@ -59,7 +59,7 @@ class CalibrationResult:
 
 @dataclass(frozen=True)
 class CrlbResult:
-    """Cramér–Rao lower bound on the position (physics-reference §6).
+    """Cramér–Rao lower bound on the position (docs/physics.md §6).
 
     ``covariance_m2`` is J⁻¹ (3×3, or 2×2 for a known height); ``rms_m`` = sqrt(tr J⁻¹). A singular
     Fisher matrix (position not identifiable) gives ``rms_m = inf`` and an all-inf bound.

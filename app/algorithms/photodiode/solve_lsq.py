@@ -4,11 +4,11 @@ Problem
 -------
 Find the receiver position p (3 unknowns, or (x, y) with a known height) minimising::
 
-    Σ_i ((P_i(p) − y_i) / σ_i)²        P_i(p) = K_i cos^m_i(φ_i) cos(ψ_i) / d_i²   (physics-reference §2.1)
+    Σ_i ((P_i(p) − y_i) / σ_i)²        P_i(p) = K_i cos^m_i(φ_i) cos(ψ_i) / d_i²   (docs/physics.md §2.1)
 
 with the analytic Jacobian of :func:`~.channel.received_power_and_jacobian` (LED tilt and the receiver
 normal from an IMU's ``R_world_device`` included). This is the maximum-likelihood estimator under the
-Gaussian noise of Paper C eq. 7, so at high SNR it attains the CRLB of physics-reference §6. Without
+Gaussian noise of Paper C eq. 7, so at high SNR it attains the CRLB of docs/physics.md §6. Without
 per-LED sigmas all LEDs get the same weight (1 / max y) and the covariance is scaled by the residual
 variance s² = 2·cost / (L − k).
 

@@ -1,7 +1,7 @@
 """Closed-form RSS baseline: Lambertian distance inversion + linear trilateration (+ 1-D height search).
 
 Assumptions: the receiver is horizontal (normal +z) and every LED faces straight down, so
-``cos φ = cos ψ = h/d`` with ``h = z_LED − z`` and (physics-reference §2.1, Paper C eq. 5)::
+``cos φ = cos ψ = h/d`` with ``h = z_LED − z`` and (docs/physics.md §2.1, Paper C eq. 5)::
 
     P = K h^(m+1) / d^(m+3)   ⇒   d = (K h^(m+1) / P)^(1/(m+3))      (m = 1: d⁴ = C h² P_t / P, eq. 11)
 

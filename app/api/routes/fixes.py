@@ -8,7 +8,9 @@ from fastapi import APIRouter, File, Form, UploadFile
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 
+from app.algorithms.camera.pipeline import CameraSpec, ImuReading
 from app.algorithms.photodiode.channel import Receiver
+from app.algorithms.photodiode.pipeline import PdOptions, SampleStream
 from app.api.deps import DbId, DeviceKey, SessionDep, SettingsDep
 from app.api.schemas.camera_fixes import CameraFixRequest
 from app.api.schemas.fixes import FixRead
@@ -43,20 +45,23 @@ def camera_fix(
             [{**e, "loc": ("body", "params", *e["loc"])} for e in error.errors(include_url=False)]
         ) from error
     frame_bytes = frame.file.read()
-    result = camera_fixes.locate_from_frame(
-        session, venue_id, frame_bytes, _to_params(request), max_pixels=settings.max_image_pixels
+    fix = camera_fixes.locate_from_upload(
+        session, venue_id, frame_bytes, _camera_params(request), max_pixels=settings.max_image_pixels
     )
-    return FixRead.model_validate(result)
+    return FixRead.from_fix(fix)
 
 
-def _to_params(request: CameraFixRequest) -> camera_fixes.CameraFixParams:
-    camera = None if request.camera is None else camera_fixes.camera_spec_from(request.camera)
+def _camera_params(request: CameraFixRequest) -> camera_fixes.CameraFixParams:
+    camera = None if request.camera is None else CameraSpec.from_profile(request.camera)
     imu = None
     if request.imu is not None:
-        imu = camera_fixes.ImuReading(
-            heading_deg=request.imu.heading_deg, pitch_deg=request.imu.pitch_deg, roll_deg=request.imu.roll_deg,
-            gravity=None if request.imu.gravity is None else tuple(request.imu.gravity),  # type: ignore[arg-type]
-        )  # fmt: skip
+        gravity = request.imu.gravity
+        imu = ImuReading(
+            heading_deg=request.imu.heading_deg,
+            pitch_deg=request.imu.pitch_deg,
+            roll_deg=request.imu.roll_deg,
+            gravity=None if gravity is None else (gravity[0], gravity[1], gravity[2]),
+        )
     return camera_fixes.CameraFixParams(
         camera_profile_id=request.camera_profile_id, camera=camera, imu=imu, decoder=request.decoder,
         solver=request.solver, centre=request.centre, raw_width_px=request.width_px,
@@ -75,16 +80,20 @@ def pd_fix(venue_id: DbId, body: PdFixRequest, session: SessionDep, _key: Device
     stream = None
     if body.samples is not None:
         s = body.samples
-        stream = pd_fixes.SampleStream(
+        stream = SampleStream(
             s.sample_rate_hz, s.chip_rate_hz, s.values, s.code_scheme, s.code_length, s.asynchronous
         )
     r = body.receiver
-    params = pd_fixes.PdFixParams(
-        readings=readings, stream=stream, solver=body.solver, known_height_m=body.known_height_m,
-        max_height_m=body.max_height_m, seed=body.seed, device_id=body.device_id, timestamp=body.timestamp,
-        receiver=Receiver(area_m2=r.area_m2, fov_deg=r.fov_deg, filter_gain=r.filter_gain,
-                          concentrator_index=r.concentrator_index, responsivity_a_per_w=r.responsivity_a_per_w),
-        pitch_deg=None if body.imu is None else body.imu.pitch_deg,
-        roll_deg=None if body.imu is None else body.imu.roll_deg,
+    receiver = Receiver(
+        area_m2=r.area_m2, fov_deg=r.fov_deg, filter_gain=r.filter_gain, concentrator_index=r.concentrator_index,
+        responsivity_a_per_w=r.responsivity_a_per_w,
     )  # fmt: skip
-    return FixRead.model_validate(pd_fixes.locate_from_pd(session, venue_id, params))
+    options = PdOptions(
+        receiver=receiver, solver=body.solver, known_height_m=body.known_height_m, max_height_m=body.max_height_m,
+        pitch_deg=None if body.imu is None else body.imu.pitch_deg,
+        roll_deg=None if body.imu is None else body.imu.roll_deg, seed=body.seed,
+    )  # fmt: skip
+    params = pd_fixes.PdFixParams(
+        readings=readings, stream=stream, options=options, device_id=body.device_id, timestamp=body.timestamp
+    )
+    return FixRead.from_fix(pd_fixes.locate_from_pd(session, venue_id, params))

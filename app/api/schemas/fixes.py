@@ -17,6 +17,9 @@ from typing import Literal
 
 from pydantic import BaseModel, Field
 
+from app.algorithms.fix import Fix
+from app.algorithms.fix import ObservedLed as ObservedLedResult
+
 Modality = Literal["camera", "stereo", "pd"]
 
 
@@ -86,4 +89,57 @@ class FixRead(BaseModel):
     timings_ms: dict[str, float] = Field(default_factory=dict)
     timestamp: datetime = Field(
         description="Measurement time if the client sent one, else server receive time."
+    )
+
+    @classmethod
+    def from_fix(cls, fix: Fix) -> FixRead:
+        """The one mapping of a pipeline's typed :class:`~app.algorithms.fix.Fix` to the response schema."""
+        position = None
+        uncertainty = None
+        if fix.position_m is not None:
+            x, y, z = (float(v) for v in fix.position_m)
+            position = Position(x_m=x, y_m=y, z_m=z)
+            if fix.has_uncertainty:
+                uncertainty = Uncertainty(
+                    covariance_m2=None if fix.covariance_m2 is None else fix.covariance_m2.tolist(),
+                    accuracy_m=fix.accuracy_m,
+                    heading_sigma_deg=fix.heading_sigma_deg,
+                    crlb_m=fix.crlb_m,
+                )
+        assert fix.timestamp is not None, "the service stamps every fix"
+        return cls(
+            venue_id=fix.venue_id,
+            map_version=fix.map_version,
+            modality=fix.modality,
+            method=fix.method,
+            decoder=fix.decoder,
+            device_id=fix.device_id,
+            position=position,
+            heading_deg=fix.heading_deg if position is not None else None,
+            uncertainty=uncertainty,
+            residual=fix.residual,
+            leds=[_observed_led(led) for led in fix.leds],
+            no_fix_reason=fix.no_fix_reason,
+            timings_ms={k: round(v, 3) for k, v in fix.timings_ms.items()},
+            timestamp=fix.timestamp,
+        )
+
+
+def _observed_led(led: ObservedLedResult) -> ObservedLed:
+    beacon = None if led.beacon is None else BeaconRef(scheme=led.beacon[0], value=led.beacon[1])
+    return ObservedLed(
+        led_id=led.led_id,
+        beacon=beacon,
+        confidence=led.confidence,
+        used=led.used,
+        rejected_reason=led.rejected_reason,
+        pixel_u_px=led.pixel_u_px,
+        pixel_v_px=led.pixel_v_px,
+        diameter_px=led.diameter_px,
+        right_pixel_u_px=led.right_pixel_u_px,
+        right_pixel_v_px=led.right_pixel_v_px,
+        power=led.power,
+        power_sigma=led.power_sigma,
+        snr_db=led.snr_db,
+        residual=led.residual,
     )

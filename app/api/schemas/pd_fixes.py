@@ -7,9 +7,9 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
+from app.algorithms.photodiode.pipeline import PowerReading
 from app.api.schemas.common import InputModel
 from app.api.schemas.leds import Beacon, beacon_key
-from app.services.pd_fixes import PowerReading
 
 
 class PowerMeasurement(InputModel):

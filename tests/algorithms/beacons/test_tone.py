@@ -38,8 +38,8 @@ def test_period_is_exact_and_duty_close(frequency_hz, duty):
     assert w.mean_level(t0, t0 + 7 * w.period_s) == pytest.approx(w.duty, abs=1e-9)
 
 
-def test_exposure_attenuation_matches_physics_reference_table():
-    # physics-reference §1.3 table (three decimals): 6.25 kHz at 100 µs → 0.471, 1 kHz → 0.984,
+def test_exposure_attenuation_matches_physics_doc_table():
+    # docs/physics.md §1.3 table (three decimals): 6.25 kHz at 100 µs → 0.471, 1 kHz → 0.984,
     # 8 kHz at 62.5 µs → 0.637
     assert tone.exposure_attenuation(6_250.0, 100e-6) == pytest.approx(0.471, abs=5e-4)
     assert tone.exposure_attenuation(1_000.0, 100e-6) == pytest.approx(0.984, abs=5e-4)
@@ -49,7 +49,7 @@ def test_exposure_attenuation_matches_physics_reference_table():
 
 
 def test_stripe_period_rows():
-    # physics-reference §1.1: period = 1/(f·t_row); 2 kHz at 25 µs → 20 rows
+    # docs/physics.md §1.1: period = 1/(f·t_row); 2 kHz at 25 µs → 20 rows
     assert tone.stripe_period_rows(2_000.0, 25e-6) == pytest.approx(20.0, rel=1e-12)
 
 

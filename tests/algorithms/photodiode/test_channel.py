@@ -23,7 +23,7 @@ from app.simulation.photodiode import paper_c_leds, paper_c_receiver
 
 def test_lambertian_order_from_half_power_angle():
     assert lambertian_order(60.0) == pytest.approx(1.0, abs=1e-12)  # Paper C Table 1: θ½ = 60° → m = 1
-    assert lambertian_order(70.0) == pytest.approx(0.6461, abs=1e-4)  # physics-reference §2.1 (Komine)
+    assert lambertian_order(70.0) == pytest.approx(0.6461, abs=1e-4)  # docs/physics.md §2.1 (Komine)
     with pytest.raises(ValueError, match="half_power_angle_deg"):
         lambertian_order(90.0)
 

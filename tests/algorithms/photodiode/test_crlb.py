@@ -1,4 +1,4 @@
-"""CRLB: agreement with the closed-form gradient of physics-reference §6, scaling, known height."""
+"""CRLB: agreement with the closed-form gradient of docs/physics.md §6, scaling, known height."""
 
 from __future__ import annotations
 

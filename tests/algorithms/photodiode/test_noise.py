@@ -1,4 +1,4 @@
-"""Komine & Nakagawa noise: magnitudes against physics-reference §2.2, bandwidth, SNR-targeted noise."""
+"""Komine & Nakagawa noise: magnitudes against docs/physics.md §2.2, bandwidth, SNR-targeted noise."""
 
 from __future__ import annotations
 

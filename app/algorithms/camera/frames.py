@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from app.errors import InvalidInput, PayloadTooLarge
+from app.algorithms.errors import MeasurementRejected, MeasurementTooLarge
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 JPEG_MAGIC = b"\xff\xd8\xff"
@@ -33,19 +33,19 @@ def image_size_from_header(data: bytes) -> tuple[str, int, int]:
 
     Raises
     ------
-    InvalidInput
+    MeasurementRejected
         When the bytes are neither PNG nor JPEG, or the header is truncated or broken.
     """
     if data.startswith(PNG_MAGIC):
         if len(data) < 24 or data[12:16] != b"IHDR":
-            raise InvalidInput("broken PNG: no IHDR header")
+            raise MeasurementRejected("broken PNG: no IHDR header")
         width, height = struct.unpack(">II", data[16:24])
         return "png", width, height
     if data.startswith(JPEG_MAGIC):
         offset = 2
         while offset + 4 <= len(data):
             if data[offset] != 0xFF:
-                raise InvalidInput("broken JPEG: bad marker sequence before the frame header")
+                raise MeasurementRejected("broken JPEG: bad marker sequence before the frame header")
             marker = data[offset + 1]
             if marker == 0xFF:  # fill byte
                 offset += 1
@@ -62,8 +62,10 @@ def image_size_from_header(data: bytes) -> tuple[str, int, int]:
             if length < 2:
                 break
             offset += 2 + length
-        raise InvalidInput("broken JPEG: no frame header with the image size")
-    raise InvalidInput("the frame is neither JPEG nor PNG; for raw 8-bit grey give width_px and height_px")
+        raise MeasurementRejected("broken JPEG: no frame header with the image size")
+    raise MeasurementRejected(
+        "the frame is neither JPEG nor PNG; for raw 8-bit grey give width_px and height_px"
+    )
 
 
 def decode_frame(
@@ -81,16 +83,16 @@ def decode_frame(
         Give both for a raw 8-bit grey frame; its length must be exactly width × height.
     """
     if not data:
-        raise InvalidInput("the frame is empty")
+        raise MeasurementRejected("the frame is empty")
     if raw_width_px is not None or raw_height_px is not None:
         if raw_width_px is None or raw_height_px is None:
-            raise InvalidInput("a raw frame needs both width_px and height_px")
+            raise MeasurementRejected("a raw frame needs both width_px and height_px")
         if raw_width_px * raw_height_px > max_pixels:
-            raise PayloadTooLarge(
+            raise MeasurementTooLarge(
                 f"the frame has {raw_width_px * raw_height_px} pixels; the limit is {max_pixels}"
             )
         if len(data) != raw_width_px * raw_height_px:
-            raise InvalidInput(
+            raise MeasurementRejected(
                 f"a raw {raw_width_px}×{raw_height_px} 8-bit frame has {raw_width_px * raw_height_px} bytes, "
                 f"this one has {len(data)}"
             )
@@ -98,12 +100,12 @@ def decode_frame(
         return DecodedFrame(grey=grey, format="raw")
     kind, width, height = image_size_from_header(data)
     if width == 0 or height == 0:
-        raise InvalidInput(f"the {kind.upper()} header says {width}×{height} pixels")
+        raise MeasurementRejected(f"the {kind.upper()} header says {width}×{height} pixels")
     if width * height > max_pixels:
-        raise PayloadTooLarge(
+        raise MeasurementTooLarge(
             f"the {kind.upper()} frame has {width}×{height} pixels; the limit is {max_pixels}"
         )
     grey = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
     if grey is None:
-        raise InvalidInput(f"the {kind.upper()} frame could not be decoded (truncated or corrupt)")
+        raise MeasurementRejected(f"the {kind.upper()} frame could not be decoded (truncated or corrupt)")
     return DecodedFrame(grey=grey, format=kind)

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from app.errors import InvalidInput, PayloadTooLarge
-from app.services.frames import decode_frame, image_size_from_header
+from app.algorithms.camera.frames import decode_frame, image_size_from_header
+from app.algorithms.errors import MeasurementRejected, MeasurementTooLarge
 
 rng = np.random.default_rng(7)
 IMAGE = rng.integers(0, 255, size=(48, 64), dtype=np.uint8)
@@ -35,18 +35,18 @@ def test_progressive_jpeg_and_colour_input() -> None:
 
 def test_limits_apply_before_decoding() -> None:
     data = cv2.imencode(".png", IMAGE)[1].tobytes()
-    with pytest.raises(PayloadTooLarge):
+    with pytest.raises(MeasurementTooLarge):
         decode_frame(data, max_pixels=1000)
-    with pytest.raises(PayloadTooLarge):
+    with pytest.raises(MeasurementTooLarge):
         decode_frame(b"\x00" * 10, max_pixels=10, raw_width_px=100, raw_height_px=100)
 
 
 def test_raw_frames() -> None:
     grey = decode_frame(IMAGE.tobytes(), max_pixels=10_000, raw_width_px=64, raw_height_px=48).grey
     assert np.array_equal(grey, IMAGE)
-    with pytest.raises(InvalidInput, match="bytes"):
+    with pytest.raises(MeasurementRejected, match="bytes"):
         decode_frame(IMAGE.tobytes()[:-1], max_pixels=10_000, raw_width_px=64, raw_height_px=48)
-    with pytest.raises(InvalidInput, match="both"):
+    with pytest.raises(MeasurementRejected, match="both"):
         decode_frame(IMAGE.tobytes(), max_pixels=10_000, raw_width_px=64)
 
 
@@ -56,5 +56,5 @@ def test_garbage_bytes_never_crash(data: bytes) -> None:
     for prefix in (b"", b"\xff\xd8\xff", b"\x89PNG\r\n\x1a\n"):
         try:
             decode_frame(prefix + data, max_pixels=10_000)
-        except (InvalidInput, PayloadTooLarge):
+        except (MeasurementRejected, MeasurementTooLarge):
             pass

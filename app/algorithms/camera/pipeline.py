@@ -1,0 +1,460 @@
+"""The whole camera pipeline: a grey frame of ceiling LEDs (+ IMU) and a venue snapshot → a :class:`Fix`.
+
+Stages (each timed, in ``Fix.timings_ms``):
+
+1. **prepare** — make the frame a plain pinhole image whose rolling shutter reads rows: un-mirror a
+   front-camera frame, rotate a column-readout sensor by 90°, scale the intrinsics of a downscaled
+   frame (:func:`prepare_frame`); turn the IMU's compass heading into venue heading.
+2. **detect** — find the lamps (:func:`app.algorithms.camera.detect.detect_leds`).
+3. **decode** — read each lamp's beacon with the chosen decoder (:func:`decode_blob`): ``robust`` (ours),
+   ``fwr`` (Paper A's fringe-width ratio), ``classic`` (Paper A's baseline).
+4. **match** — look the beacons up in the venue's LED map; apply the border policy (a lamp cut by the
+   frame edge names its LED but is not solved from) and keep the more confident of two lamps that read
+   as the same LED (:func:`detect_and_match`).
+5. **solve** — ``pose`` (ours), ``dual`` / ``single`` (Paper A), ``dual_legacy`` (:func:`solve_matched`).
+
+No I/O, no web or database types: services decode the upload and load the snapshot; benchmarks and
+tests call these functions directly, so they time and check exactly what the service runs. Pixel
+coordinates in the returned observations are those of the frame as given (before preparation).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from app.algorithms import geometry
+from app.algorithms.camera.decode_classic import decode_classic
+from app.algorithms.camera.decode_fwr import decode_fwr
+from app.algorithms.camera.decode_robust import decode_robust
+from app.algorithms.camera.detect import detect_leds
+from app.algorithms.camera.intrinsics import CameraIntrinsics, ImuAttitude
+from app.algorithms.camera.results import BeaconReading, LedBlob, LedObservation, PoseEstimate
+from app.algorithms.camera.solve_joint import solve_camera_fix
+from app.algorithms.errors import MeasurementRejected
+from app.algorithms.fix import Fix, ObservedLed, make_fix
+from app.algorithms.venue import MapLed, VenueSnapshot
+
+Decoder = Literal["robust", "fwr", "classic"]
+Solver = Literal["pose", "dual", "dual_legacy", "single"]
+CentreMethod = Literal["plain", "weighted"]
+
+#: a lamp whose bounding box comes this close (px) to the frame edge counts as cut by it
+BORDER_MARGIN_PX = 1
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """Everything the pipeline needs to know about the camera, in SI units.
+
+    Intrinsics (px) describe the un-mirrored image in sensor orientation at ``width_px`` × ``height_px``;
+    ``R_device_cam`` maps camera vectors into the device (IMU) frame; ``readout_axis`` says whether the
+    rolling shutter reads rows or columns.
+    """
+
+    width_px: int
+    height_px: int
+    fx_px: float
+    fy_px: float
+    cx_px: float
+    cy_px: float
+    distortion: tuple[float, ...]
+    row_time_s: float
+    exposure_s: float | None
+    R_device_cam: tuple[tuple[float, ...], ...]
+    mirrored: bool = False
+    readout_axis: str = "rows"
+
+    @classmethod
+    def from_profile(cls, camera: Any) -> CameraSpec:
+        """From anything with the camera-profile fields (``row_time_us``, ``exposure_us``, …): a stored
+        profile or an inline camera of a request."""
+        return cls(
+            width_px=camera.width_px,
+            height_px=camera.height_px,
+            fx_px=camera.fx_px,
+            fy_px=camera.fy_px,
+            cx_px=camera.cx_px,
+            cy_px=camera.cy_px,
+            distortion=tuple(camera.distortion),
+            row_time_s=camera.row_time_us * 1e-6,
+            exposure_s=None if camera.exposure_us is None else camera.exposure_us * 1e-6,
+            R_device_cam=tuple(tuple(row) for row in camera.R_device_cam),
+            mirrored=camera.mirrored,
+            readout_axis=camera.readout_axis,
+        )
+
+
+@dataclass(frozen=True)
+class ImuReading:
+    """The IMU as the client sent it: compass heading (clockwise from magnetic north) and tilt.
+
+    Tilt is ``pitch_deg`` + ``roll_deg`` (README conventions) or a ``gravity`` vector in the device
+    frame (the accelerometer at rest; (0, 0, 9.81) lying flat, screen up).
+    """
+
+    heading_deg: float | None = None
+    pitch_deg: float | None = None
+    roll_deg: float | None = None
+    gravity: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class MatchedLamps:
+    """Detected lamps, what each one read as, and the map LEDs they were matched to.
+
+    ``observed`` has one entry per blob (pixels in the prepared frame); ``candidates`` maps a map LED id
+    to (blob index, solver observation, decoder confidence) for lamps the solver may use.
+    """
+
+    blobs: tuple[LedBlob, ...]
+    observed: tuple[ObservedLed, ...]
+    candidates: dict[int, tuple[int, LedObservation, float]]
+    timings_ms: dict[str, float]
+
+
+PixelMap = Callable[[float, float], tuple[float, float]]
+
+
+def prepare_frame(
+    grey: NDArray[np.uint8], spec: CameraSpec
+) -> tuple[NDArray[np.uint8], CameraIntrinsics, PixelMap]:
+    """Make the frame a plain pinhole image whose shutter reads rows; adapt the intrinsics to match.
+
+    * Mirrored (front-camera) frames are flipped back left-right: u ← W − 1 − u. The profile's intrinsics
+      describe the un-mirrored image.
+    * A sensor that reads columns is rotated 90° clockwise so stripes run along rows. A rotation (not a
+      transpose, which is a reflection) keeps the camera frame right-handed: the new camera frame is the
+      old one turned by +90° about the optical axis, so u' = H − 1 − v, v' = u, f'x = fy, f'y = fx,
+      c'x = H − 1 − cy, c'y = cx, and R_device_cam' = R_device_cam · Rz(−90°).
+    * A frame whose size differs from the profile's but has the same aspect ratio (a downscaled photo)
+      scales the intrinsics by the same factor.
+
+    Parameters
+    ----------
+    grey : ndarray of uint8, shape (H, W)
+        The frame as uploaded.
+    spec : CameraSpec
+        The camera.
+
+    Returns
+    -------
+    grey : ndarray of uint8
+        The prepared frame (C-contiguous).
+    camera : CameraIntrinsics
+        Intrinsics of the prepared frame.
+    to_upload_px : callable
+        Maps a pixel (u, v) of the prepared frame back to the uploaded frame's.
+
+    Raises
+    ------
+    MeasurementRejected
+        The frame's aspect ratio is not the camera's, or a column-readout camera has a distortion model
+        of more than 8 coefficients.
+    """
+    height, width = grey.shape
+    scale = _scale_to_profile(width, height, spec)
+    fx, fy, cx, cy = spec.fx_px * scale, spec.fy_px * scale, spec.cx_px * scale, spec.cy_px * scale
+    R_device_cam = np.asarray(spec.R_device_cam, dtype=float)
+    distortion = np.asarray(spec.distortion, dtype=float)
+    mirrored = spec.mirrored
+    if mirrored:
+        grey = cv2.flip(grey, 1)
+    rotated = spec.readout_axis == "columns"
+    if rotated:
+        grey = cv2.rotate(grey, cv2.ROTATE_90_CLOCKWISE)
+        fx, fy, cx, cy = fy, fx, (height - 1) - cy, cx
+        # p_new = Rz(+90°) p_old (x' = −y, y' = x), so R_device_new = R_device_cam · Rz(+90°)ᵀ
+        R_device_cam = R_device_cam @ geometry.rot_z(-math.pi / 2)
+        if distortion.size > 8:
+            raise MeasurementRejected(
+                "column-readout cameras support distortion models of up to 8 coefficients"
+            )
+        if distortion.size >= 4:  # Brown tangential terms in the rotated axes: p1' = p2, p2' = −p1
+            distortion = distortion.copy()
+            distortion[2], distortion[3] = distortion[3], -distortion[2]
+    camera = CameraIntrinsics.from_pinhole(
+        fx, fy, cx, cy, width_px=grey.shape[1], height_px=grey.shape[0], distortion=distortion,
+        R_device_cam=R_device_cam,
+    )  # fmt: skip
+
+    def to_upload_px(u: float, v: float) -> tuple[float, float]:
+        if rotated:  # invert u' = H − 1 − v, v' = u
+            u, v = v, (height - 1) - u
+        if mirrored:
+            u = (width - 1) - u
+        return float(u), float(v)
+
+    return np.ascontiguousarray(grey), camera, to_upload_px
+
+
+def _scale_to_profile(width: int, height: int, spec: CameraSpec) -> float:
+    if (width, height) == (spec.width_px, spec.height_px):
+        return 1.0
+    scale_w, scale_h = width / spec.width_px, height / spec.height_px
+    if abs(scale_w - scale_h) > 0.01 * max(scale_w, scale_h):
+        raise MeasurementRejected(
+            f"the frame is {width}×{height} px but the camera profile is {spec.width_px}×{spec.height_px} px "
+            "with another aspect ratio (rotated or cropped?); send frames as the camera delivers them"
+        )
+    return (scale_w + scale_h) / 2.0
+
+
+def venue_attitude(reading: ImuReading | None, y_axis_azimuth_deg: float) -> ImuAttitude | None:
+    """The client's IMU reading as venue-frame attitude (compass heading → venue heading, tilt in degrees).
+
+    Raises
+    ------
+    MeasurementRejected
+        The gravity vector is not finite or is (near) zero.
+    """
+    if reading is None:
+        return None
+    if reading.gravity is not None:
+        try:
+            pitch_deg, roll_deg = geometry.tilt_from_gravity(reading.gravity)
+        except ValueError as error:
+            raise MeasurementRejected(f"imu.gravity: {error}") from error
+    else:
+        pitch_deg, roll_deg = reading.pitch_deg or 0.0, reading.roll_deg or 0.0
+    heading = None
+    if reading.heading_deg is not None:
+        heading = geometry.venue_heading_from_compass(reading.heading_deg, y_axis_azimuth_deg)
+    return ImuAttitude(heading_deg=heading, pitch_deg=pitch_deg, roll_deg=roll_deg)
+
+
+def decode_blob(
+    blob: LedBlob,
+    decoder: Decoder,
+    *,
+    row_time_s: float,
+    exposure_s: float | None,
+    codebook: Sequence[tuple[str, int]],
+) -> BeaconReading:
+    """One blob through the chosen decoder. Paper A's decoders read only 8-bit Manchester ids."""
+    if decoder == "robust":
+        return decode_robust(blob, row_time_s=row_time_s, codebook=codebook, exposure_s=exposure_s)
+    if decoder == "fwr":
+        return decode_fwr(blob)
+    return decode_classic(blob)
+
+
+def touches_border(blob: LedBlob, shape: tuple[int, ...]) -> bool:
+    """True when the lamp's bounding box comes within :data:`BORDER_MARGIN_PX` of the frame edge."""
+    u0, v0, width, height = blob.bbox
+    return (
+        u0 <= BORDER_MARGIN_PX
+        or v0 <= BORDER_MARGIN_PX
+        or u0 + width >= shape[1] - BORDER_MARGIN_PX
+        or v0 + height >= shape[0] - BORDER_MARGIN_PX
+    )
+
+
+def detect_and_match(
+    grey: NDArray[np.uint8],
+    row_time_s: float,
+    exposure_s: float | None,
+    leds: Sequence[MapLed],
+    *,
+    decoder: Decoder = "robust",
+    centre: CentreMethod = "plain",
+) -> MatchedLamps:
+    """Detect lamps in a prepared frame, decode their beacons and match them to the LED map.
+
+    Parameters
+    ----------
+    grey : ndarray of uint8, shape (H, W)
+        A prepared frame (shutter reads rows).
+    row_time_s, exposure_s : float
+        Rolling-shutter row time and exposure, seconds (exposure None: unknown).
+    leds : sequence of MapLed
+        The venue's LED map; its beacons are the decoder's codebook.
+    decoder, centre
+        Beacon decoder; LED centre (region centroid, or Paper B eq. 1's circularity-weighted centre).
+    """
+    timings: dict[str, float] = {}
+    start = time.perf_counter()
+    blobs = detect_leds(grey)
+    timings["detect_ms"] = (time.perf_counter() - start) * 1000.0
+
+    start = time.perf_counter()
+    by_beacon = {led.beacon: led for led in leds}
+    codebook = list(by_beacon)
+    readings = [
+        decode_blob(blob, decoder, row_time_s=row_time_s, exposure_s=exposure_s, codebook=codebook)
+        for blob in blobs
+    ]
+    timings["beacon_decode_ms"] = (time.perf_counter() - start) * 1000.0
+
+    observed: list[ObservedLed] = []
+    candidates: dict[int, tuple[int, LedObservation, float]] = {}  # led id → (index, obs, confidence)
+    for index, (blob, reading) in enumerate(zip(blobs, readings, strict=True)):
+        u, v = (
+            (blob.weighted_centre_u_px, blob.weighted_centre_v_px)
+            if centre == "weighted"
+            else (blob.centre_u_px, blob.centre_v_px)
+        )
+        entry = ObservedLed(
+            used=False, confidence=float(np.clip(reading.confidence, 0.0, 1.0)), pixel_u_px=float(u),
+            pixel_v_px=float(v), diameter_px=float(blob.diameter_px),
+        )  # fmt: skip
+        if reading.value is None:
+            observed.append(
+                dataclasses.replace(
+                    entry, rejected_reason=f"beacon not decoded: {reading.reason or 'no reason given'}"
+                )
+            )
+            continue
+        entry = dataclasses.replace(entry, beacon=(reading.scheme, int(reading.value)))
+        led = by_beacon.get((reading.scheme, int(reading.value)))
+        if led is None:
+            reason = f"beacon {reading.scheme} {reading.value} is not in this venue's LED map"
+            observed.append(dataclasses.replace(entry, rejected_reason=reason))
+            continue
+        entry = dataclasses.replace(entry, led_id=led.id)
+        if touches_border(blob, grey.shape):
+            # a lamp cut by the frame edge still names its LED, but its centroid and diameter are biased
+            reason = "lamp cut by the image border: its centre and diameter are unreliable"
+            observed.append(dataclasses.replace(entry, rejected_reason=reason))
+            continue
+        observed.append(entry)
+        observation = LedObservation(
+            led_id=led.id, u_px=float(u), v_px=float(v), diameter_px=float(blob.diameter_px),
+            position_world_m=led.position_m, diameter_m=led.diameter_m,
+        )  # fmt: skip
+        previous = candidates.get(led.id)
+        if previous is not None:  # two lamps read as the same LED: keep the more confident one
+            keep_new = reading.confidence > previous[2]
+            loser = previous[0] if keep_new else index
+            observed[loser] = dataclasses.replace(
+                observed[loser],
+                rejected_reason=f"another lamp decoded as the same LED {led.id} with more confidence",
+            )
+            if not keep_new:
+                continue
+        candidates[led.id] = (index, observation, reading.confidence)
+
+    return MatchedLamps(tuple(blobs), tuple(observed), candidates, timings)
+
+
+def solve_matched(
+    matched: MatchedLamps, camera: CameraIntrinsics, imu: ImuAttitude | None, solver: Solver
+) -> PoseEstimate:
+    """Solve from the matched LEDs, or say why there is nothing to solve from."""
+    observations = [obs for _, obs, _ in matched.candidates.values()]
+    if not matched.blobs:
+        return PoseEstimate(success=False, method=solver, reason="no LED found in the frame")
+    if not observations:
+        return PoseEstimate(
+            success=False, method=solver, reason="no detected LED decoded to a beacon of this venue"
+        )
+    return solve_camera_fix(observations, camera, imu, method=solver)
+
+
+def mark_solver_use(matched: MatchedLamps, estimate: PoseEstimate, solver: Solver) -> list[ObservedLed]:
+    """The per-lamp observations with the solver's verdict: used, set aside (and why), or not used."""
+    observed = list(matched.observed)
+    for led_id, (index, _, _) in matched.candidates.items():
+        if led_id in estimate.rejected:
+            observed[index] = dataclasses.replace(observed[index], rejected_reason=estimate.rejected[led_id])
+        elif estimate.success and led_id in estimate.used_led_ids:
+            observed[index] = dataclasses.replace(observed[index], used=True)
+        elif estimate.success:
+            observed[index] = dataclasses.replace(
+                observed[index], rejected_reason=f"not used by the {solver} solver"
+            )
+    return observed
+
+
+def run_on_prepared_frame(
+    grey: NDArray[np.uint8],
+    camera: CameraIntrinsics,
+    row_time_s: float,
+    exposure_s: float | None,
+    leds: Sequence[MapLed],
+    imu: ImuAttitude | None,
+    *,
+    decoder: Decoder = "robust",
+    solver: Solver = "pose",
+    centre: CentreMethod = "plain",
+) -> tuple[PoseEstimate, list[ObservedLed], dict[str, float]]:
+    """Detect → decode → match → solve on a prepared frame.
+
+    Returns the estimate, one observation per detected lamp (pixels of the prepared frame) and the
+    stage timings (ms).
+    """
+    matched = detect_and_match(grey, row_time_s, exposure_s, leds, decoder=decoder, centre=centre)
+    timings = dict(matched.timings_ms)
+    start = time.perf_counter()
+    estimate = solve_matched(matched, camera, imu, solver)
+    timings["solve_ms"] = (time.perf_counter() - start) * 1000.0
+    return estimate, mark_solver_use(matched, estimate, solver), timings
+
+
+def locate_from_frame(
+    grey: NDArray[np.uint8],
+    camera: CameraSpec,
+    venue: VenueSnapshot,
+    imu: ImuReading | None = None,
+    *,
+    decoder: Decoder = "robust",
+    solver: Solver = "pose",
+    centre: CentreMethod = "plain",
+) -> Fix:
+    """The whole camera pipeline on one grey frame as the camera delivered it.
+
+    Parameters
+    ----------
+    grey : ndarray of uint8, shape (H, W)
+        The frame (any size with the camera's aspect ratio).
+    camera : CameraSpec
+        The camera that took it.
+    venue : VenueSnapshot
+        The venue and its LED map.
+    imu : ImuReading, optional
+        Compass heading and tilt at capture.
+    decoder, solver, centre
+        Method choices (module docstring).
+
+    Returns
+    -------
+    Fix
+        ``modality`` "camera"; observations carry pixels of the frame as given.
+
+    Raises
+    ------
+    MeasurementRejected
+        The frame or the IMU reading cannot be used with this camera (see :func:`prepare_frame`,
+        :func:`venue_attitude`).
+    """
+    timings: dict[str, float] = {}
+    start = time.perf_counter()
+    prepared, intrinsics, to_upload_px = prepare_frame(grey, camera)
+    attitude = venue_attitude(imu, venue.y_axis_azimuth_deg)
+    timings["prepare_ms"] = (time.perf_counter() - start) * 1000.0
+
+    estimate, observed, stage_ms = run_on_prepared_frame(
+        prepared, intrinsics, camera.row_time_s, camera.exposure_s, venue.leds, attitude,
+        decoder=decoder, solver=solver, centre=centre,
+    )  # fmt: skip
+    timings.update(stage_ms)
+
+    in_upload_px = []
+    for entry in observed:  # report pixels in the uploaded frame's coordinates
+        if entry.pixel_u_px is not None and entry.pixel_v_px is not None:
+            u, v = to_upload_px(entry.pixel_u_px, entry.pixel_v_px)
+            entry = dataclasses.replace(entry, pixel_u_px=u, pixel_v_px=v)
+        in_upload_px.append(entry)
+    return make_fix(
+        venue, modality="camera", method=solver, decoder=decoder, success=estimate.success, reason=estimate.reason,
+        position_m=estimate.position_world_m, covariance_m2=estimate.covariance_m2, heading_deg=estimate.heading_deg,
+        residual=estimate.residual_px, leds=in_upload_px, timings_ms=timings,
+    )  # fmt: skip

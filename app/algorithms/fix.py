@@ -1,0 +1,141 @@
+"""The typed result of every positioning pipeline: a :class:`Fix`, or a no-fix that says why.
+
+Every modality (camera, stereo, photodiode) returns this one type; the API maps it to its ``FixRead``
+schema in one place. Conventions (README "Conventions"): positions in the venue frame (right-handed,
+metres, z up); ``heading_deg`` clockwise from venue +y seen from above, in [0, 360); covariances in m².
+
+A no-fix has ``position_m`` None and ``no_fix_reason`` set; it carries no heading and no uncertainty.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from app.algorithms import geometry
+from app.algorithms.venue import VenueSnapshot
+
+FloatArray = NDArray[np.float64]
+Modality = Literal["camera", "stereo", "pd"]
+
+#: χ²(2 dof) 95 % quantile: the 95 % circle of a 2-D Gaussian has radius sqrt(5.991 λ_max) (conservative)
+CHI2_2DOF_95 = 5.991
+
+
+def horizontal_radius_95_m(covariance_m2: ArrayLike) -> float:
+    """Radius (m) of the circle around the fix holding the true horizontal position with ≥ 95 % probability.
+
+    The larger axis of the horizontal 95 % error ellipse: r = sqrt(χ²₂(0.95) · λ_max(Σ_xy)) with Σ_xy the
+    upper-left 2×2 block of the (3, 3) position covariance in m² (a circle of the larger axis holds at
+    least the ellipse's 95 %).
+    """
+    cov = np.asarray(covariance_m2, dtype=float)
+    horizontal_max = float(np.max(np.linalg.eigvalsh(cov[:2, :2])))
+    return math.sqrt(max(horizontal_max, 0.0) * CHI2_2DOF_95)
+
+
+@dataclass(frozen=True)
+class ObservedLed:
+    """One LED (or lamp) as the receiver saw it, and whether the solver used it.
+
+    Camera observations carry pixels (of the frame as uploaded) and the decoder's confidence; photodiode
+    observations carry the received power (W, or the LED's calibrated unit) and its 1-σ noise.
+    """
+
+    used: bool
+    led_id: int | None = None  #: the map LED it matched; None when undecoded or not in the map
+    beacon: tuple[str, int] | None = None  #: (scheme, value) decoded or named
+    confidence: float | None = None  #: decoder confidence, 0..1
+    rejected_reason: str | None = None
+    pixel_u_px: float | None = None
+    pixel_v_px: float | None = None
+    diameter_px: float | None = None
+    right_pixel_u_px: float | None = None
+    right_pixel_v_px: float | None = None
+    power: float | None = None
+    power_sigma: float | None = None
+    snr_db: float | None = None
+    residual: float | None = None
+
+
+@dataclass(frozen=True)
+class Fix:
+    """A position fix, or a reported no-fix, from any modality.
+
+    ``timings_ms`` names each pipeline stage (``detect_ms``, ``solve_ms``, …); services add their own
+    stages (loading the map, decoding the upload, ``total_ms``). ``device_id`` and ``timestamp`` are the
+    request's, filled in by the service.
+    """
+
+    venue_id: int
+    map_version: int
+    modality: Modality
+    method: str
+    position_m: FloatArray | None  #: (3,) venue frame, m; None for a no-fix
+    heading_deg: float | None = None
+    covariance_m2: FloatArray | None = None  #: (3, 3), m²
+    accuracy_m: float | None = None  #: :func:`horizontal_radius_95_m` of the covariance
+    crlb_m: float | None = None  #: Cramér–Rao bound on the 3-D RMS error at the fix, m
+    heading_sigma_deg: float | None = None
+    residual: float | None = None  #: solver misfit, in the method's unit
+    leds: tuple[ObservedLed, ...] = ()
+    no_fix_reason: str | None = None
+    decoder: str | None = None
+    timings_ms: Mapping[str, float] = field(default_factory=dict)
+    device_id: str | None = None
+    timestamp: datetime | None = None
+
+    @property
+    def success(self) -> bool:
+        return self.position_m is not None
+
+    @property
+    def has_uncertainty(self) -> bool:
+        return self.success and any(
+            v is not None for v in (self.covariance_m2, self.accuracy_m, self.crlb_m, self.heading_sigma_deg)
+        )
+
+
+def make_fix(
+    venue: VenueSnapshot,
+    *,
+    modality: Modality,
+    method: str,
+    success: bool,
+    reason: str | None,
+    position_m: ArrayLike | None,
+    leds: Sequence[ObservedLed],
+    timings_ms: Mapping[str, float],
+    covariance_m2: ArrayLike | None = None,
+    crlb_m: float | None = None,
+    heading_deg: float | None = None,
+    residual: float | None = None,
+    decoder: str | None = None,
+) -> Fix:
+    """A :class:`Fix` from a solver's outcome; a failure (or a success without a position) is a no-fix.
+
+    The 95 % radius comes from the covariance (:func:`horizontal_radius_95_m`); the heading is wrapped
+    into [0, 360). A no-fix keeps the per-LED observations and the residual but no heading, covariance
+    or bound.
+    """
+    if not success or position_m is None:
+        return Fix(
+            venue_id=venue.id, map_version=venue.map_version, modality=modality, method=method,
+            position_m=None, residual=residual, leds=tuple(leds), decoder=decoder, timings_ms=dict(timings_ms),
+            no_fix_reason=reason or "no fix",
+        )  # fmt: skip
+    covariance = None if covariance_m2 is None else np.asarray(covariance_m2, dtype=float)
+    return Fix(
+        venue_id=venue.id, map_version=venue.map_version, modality=modality, method=method,
+        position_m=np.asarray(position_m, dtype=float).reshape(3),
+        heading_deg=None if heading_deg is None else geometry.wrap_deg(float(heading_deg)),
+        covariance_m2=covariance,
+        accuracy_m=None if covariance is None else horizontal_radius_95_m(covariance),
+        crlb_m=crlb_m, residual=residual, leds=tuple(leds), decoder=decoder, timings_ms=dict(timings_ms),
+    )  # fmt: skip

@@ -1,0 +1,79 @@
+"""The frozen venue snapshot every pipeline takes: the LED map and the room, no ORM objects.
+
+Services read a venue and its LEDs in one short transaction, turn the rows into a
+:class:`VenueSnapshot`, end the transaction and hand the snapshot to a pipeline
+(``app/algorithms/*/pipeline.py``). Benchmarks, tests and the streaming code build snapshots directly.
+
+Frames and units: the venue frame of :mod:`app.algorithms.geometry` (right-handed, metres, z up, floor at
+z = 0); ``y_axis_azimuth_deg`` is the compass heading of venue +y (clockwise from magnetic north).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+@dataclass(frozen=True)
+class MapLed:
+    """One LED of a venue's map, as every pipeline needs it.
+
+    Positions are venue-frame metres; ``facing`` is the unit emission axis (default straight down). The
+    photodiode fields are optional: physical constants (``tx_power_w`` with ``lambertian_order`` or
+    ``half_power_angle_deg``) or a calibrated gain K (and order) from a survey.
+    """
+
+    id: int
+    beacon_scheme: str
+    beacon_value: int
+    x_m: float
+    y_m: float
+    z_m: float
+    diameter_m: float
+    facing: tuple[float, float, float] = (0.0, 0.0, -1.0)
+    tx_power_w: float | None = None
+    lambertian_order: float | None = None
+    half_power_angle_deg: float | None = None
+    calibrated_gain: float | None = None
+    calibrated_order: float | None = None
+    cdma_code_index: int | None = None
+
+    @property
+    def position_m(self) -> NDArray[np.float64]:
+        """Venue-frame position, shape (3,), metres."""
+        return np.array([self.x_m, self.y_m, self.z_m])
+
+    @property
+    def beacon(self) -> tuple[str, int]:
+        """(scheme, value): the key a decoded beacon is matched on."""
+        return (self.beacon_scheme, self.beacon_value)
+
+
+@dataclass(frozen=True)
+class VenueSnapshot:
+    """A venue at one ``map_version``: its box, its compass convention and its LEDs (in id order)."""
+
+    id: int
+    map_version: int
+    size_x_m: float
+    size_y_m: float
+    size_z_m: float
+    y_axis_azimuth_deg: float = 0.0
+    leds: tuple[MapLed, ...] = field(default=())
+
+    @property
+    def size_m(self) -> tuple[float, float, float]:
+        """The venue box (x, y, z extents), metres."""
+        return (self.size_x_m, self.size_y_m, self.size_z_m)
+
+    @cached_property
+    def leds_by_id(self) -> Mapping[int, MapLed]:
+        return {led.id: led for led in self.leds}
+
+    @cached_property
+    def leds_by_beacon(self) -> Mapping[tuple[str, int], MapLed]:
+        return {led.beacon: led for led in self.leds}

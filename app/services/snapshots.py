@@ -1,0 +1,67 @@
+"""Venue snapshots for the pure pipelines, and how a pipeline's refusal becomes a domain error.
+
+A fix use case reads what it needs (venue, LED map, camera profile) in one short read transaction,
+freezes it into a :class:`~app.algorithms.venue.VenueSnapshot`, ends the transaction — so no database
+connection is held during the CPU work — and only then runs the pipeline.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+
+from sqlalchemy.orm import Session
+
+from app.algorithms.errors import MeasurementRejected, MeasurementTooLarge, UnknownLed
+from app.algorithms.venue import MapLed, VenueSnapshot
+from app.errors import InvalidInput, NotFound, PayloadTooLarge
+from app.persistence.models import Led, Venue
+from app.services.leds import get_led_map
+
+
+def map_led_from_row(led: Led) -> MapLed:
+    """The pipeline's view of one stored LED."""
+    return MapLed(
+        id=led.id, beacon_scheme=led.beacon_scheme, beacon_value=led.beacon_value, x_m=led.x_m, y_m=led.y_m,
+        z_m=led.z_m, diameter_m=led.diameter_m, facing=(led.facing_x, led.facing_y, led.facing_z),
+        tx_power_w=led.tx_power_w, lambertian_order=led.lambertian_order,
+        half_power_angle_deg=led.half_power_angle_deg, calibrated_gain=led.calibrated_gain,
+        calibrated_order=led.calibrated_order, cdma_code_index=led.cdma_code_index,
+    )  # fmt: skip
+
+
+def snapshot_from_rows(venue: Venue, leds: Sequence[Led]) -> VenueSnapshot:
+    """A frozen snapshot of a stored venue and its LEDs (in the order given)."""
+    return VenueSnapshot(
+        id=venue.id, map_version=venue.map_version, size_x_m=venue.size_x_m, size_y_m=venue.size_y_m,
+        size_z_m=venue.size_z_m, y_axis_azimuth_deg=venue.y_axis_azimuth_deg,
+        leds=tuple(map_led_from_row(led) for led in leds),
+    )  # fmt: skip
+
+
+def load_venue_snapshot(session: Session, venue_id: int) -> VenueSnapshot:
+    """Read a venue and its LED map (NotFound when the venue does not exist) into a snapshot."""
+    venue, leds = get_led_map(session, venue_id)
+    return snapshot_from_rows(venue, leds)
+
+
+@contextmanager
+def read_transaction(session: Session) -> Iterator[Session]:
+    """Scope the reads of a fix: the transaction ends (and the connection goes back) when the block ends."""
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+@contextmanager
+def as_domain_errors() -> Iterator[None]:
+    """Run a pipeline; its refusals become the domain errors the API maps (404 for an unknown LED, 413 over a size limit, else 422)."""
+    try:
+        yield
+    except UnknownLed as error:
+        raise NotFound(str(error)) from error
+    except MeasurementTooLarge as error:
+        raise PayloadTooLarge(str(error)) from error
+    except MeasurementRejected as error:
+        raise InvalidInput(str(error)) from error
