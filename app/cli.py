@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from app.config import Settings
+
+if TYPE_CHECKING:
+    from sqlalchemy import Engine
 
 app = typer.Typer(
     help="Indoor visible-light positioning service.", no_args_is_help=True, add_completion=False
@@ -27,7 +30,7 @@ def _settings(database_url: str | None = None) -> Settings:
     return Settings(database_url=database_url) if database_url else Settings()
 
 
-def _engine(settings: Settings):  # type: ignore[no-untyped-def]
+def _engine(settings: Settings) -> Engine:
     from app.persistence.session import make_engine
 
     return make_engine(settings.database_url)
@@ -76,7 +79,7 @@ def demo_command(database_url: DatabaseOption = None) -> None:
     engine.dispose()
 
 
-def _load_demo(engine, settings: Settings) -> None:  # type: ignore[no-untyped-def]
+def _load_demo(engine: Engine, settings: Settings) -> None:
     from app.persistence.session import make_session_factory, session_scope
     from app.services.demo import load_demo
 
@@ -239,6 +242,36 @@ def bench_pd(
     if snr_db:
         config = pd.PdBenchConfig(**{**config.__dict__, "snrs_db": tuple(snr_db)})
     pd.run(config, out)
+
+
+@bench_app.command("report")
+def bench_report(
+    results: Annotated[
+        Path | None, typer.Option(help="Directory of the committed benchmark JSON (default docs/benchmarks).")
+    ] = None,
+    readme: Annotated[
+        Path | None, typer.Option(help="The README to render into (default README.md).")
+    ] = None,
+    check: Annotated[
+        bool, typer.Option("--check", help="Only check; exit 1 when the README is stale.")
+    ] = False,
+) -> None:
+    """Render the README's benchmark tables from the committed benchmark JSON."""
+    from app.bench import report
+
+    results_dir = results or report.DEFAULT_RESULTS_DIR
+    readme_path = readme or report.DEFAULT_README
+    current = readme_path.read_text()
+    rendered = report.render_readme(current, results_dir)
+    regions = ", ".join(report.readme_regions(current)) or "none"
+    if check:
+        if rendered != current:
+            typer.echo(f"{readme_path} is stale: run `vlp bench report` (regions: {regions})", err=True)
+            raise typer.Exit(1)
+        typer.echo(f"{readme_path} matches {results_dir} (regions: {regions})")
+        return
+    readme_path.write_text(rendered)
+    typer.echo(f"rendered {readme_path} from {results_dir} (regions: {regions})")
 
 
 def render_openapi(spec: dict[str, object]) -> str:

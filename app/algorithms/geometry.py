@@ -27,6 +27,7 @@ Rotation matrices here are *active* and right-handed: ``rot_z(a)`` turns vectors
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import cv2
 import numpy as np
@@ -196,7 +197,8 @@ def project_points(
     pixels, _ = cv2.projectPoints(
         p_cam.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), np.asarray(K, float), dist
     )
-    return pixels.reshape(-1, 2), depth
+    # float64 points in, float64 pixels out (OpenCV keeps the input depth)
+    return cast(FloatArray, pixels.reshape(-1, 2)), depth
 
 
 def undistort_pixels(pixels: ArrayLike, K: ArrayLike, distortion: ArrayLike | None) -> FloatArray:
@@ -205,4 +207,5 @@ def undistort_pixels(pixels: ArrayLike, K: ArrayLike, distortion: ArrayLike | No
     if uv.shape[0] == 0:
         return np.zeros((0, 2))
     dist = np.zeros(0) if distortion is None else np.asarray(distortion, dtype=float)
-    return cv2.undistortPoints(uv, np.asarray(K, float), dist).reshape(-1, 2)
+    # float64 points in, float64 points out (OpenCV keeps the input depth)
+    return cast(FloatArray, cv2.undistortPoints(uv, np.asarray(K, float), dist).reshape(-1, 2))

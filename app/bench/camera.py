@@ -255,8 +255,8 @@ def bench_timing(config: BenchConfig, rng: np.random.Generator) -> dict[str, Any
             pitch, roll = _random_tilt(rng, 5.0)
             R_world_cam = front_camera_rotation(heading, pitch, roll)
             frame = simulate_frame(camera, sim_leds, R_world_cam, position, options=SimOptions(), rng=rng)
-            _ok, jpeg = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, 90])
-            frames.append((frame.image, jpeg.tobytes(), _noisy_imu(rng, heading, pitch, roll)))
+            _ok, encoded = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, 90])
+            frames.append((frame.image, encoded.tobytes(), _noisy_imu(rng, heading, pitch, roll)))
         for decoder in DECODERS:
             for encoding in ("raw", "jpeg"):
                 times = []
@@ -264,7 +264,7 @@ def bench_timing(config: BenchConfig, rng: np.random.Generator) -> dict[str, Any
                     start = time.perf_counter()
                     grey = raw if encoding == "raw" else decode_frame(jpeg, max_pixels=10**9).grey
                     run_on_prepared_frame(grey, intrinsics, camera.row_time_s, camera.exposure_s, map_leds, imu,
-                                        decoder=decoder, solver="pose")  # fmt: skip
+                                          decoder=decoder, solver="pose")  # fmt: skip
                     times.append((time.perf_counter() - start) * 1000.0)
                 rows.append(
                     {"resolution": f"{camera.width_px}×{camera.height_px}", "decoder": decoder, "input": encoding,
@@ -419,6 +419,18 @@ def run(config: BenchConfig, out: Path) -> dict[str, Any]:
     write_json(out, result)
     print(f"wrote {out} ({result['elapsed_s']:.0f} s)")
     return result
+
+
+def render(result: dict[str, Any]) -> str:
+    """Every table of a ``vlp bench camera`` run, from its JSON (as printed during the run)."""
+    parts = [
+        render_decode_rate(result["decode_rate"]),
+        render_positioning(result["positioning"]),
+        render_timing(result["timing"]),
+    ]
+    if "http" in result:
+        parts.append(render_http(result["http"]))
+    return "\n".join(parts)
 
 
 def render_decode_rate(section: dict[str, Any]) -> str:

@@ -25,7 +25,7 @@ def corridor_graph(rows: int = 20, cols: int = 50, spacing_m: float = 1.0) -> Pa
     }
     edges = [Edge(f"n{r}_{c}", f"n{r}_{c + 1}") for r in range(rows) for c in range(cols - 1)]
     edges += [Edge(f"n{r}_{c}", f"n{r + 1}_{c}") for r in range(rows - 1) for c in range(cols)]
-    return PathGraph(nodes=nodes, edges=edges)
+    return PathGraph(nodes=nodes, edges=tuple(edges))
 
 
 def run(routes: int, out: Path, seed: int = 5) -> dict[str, Any]:
@@ -33,7 +33,10 @@ def run(routes: int, out: Path, seed: int = 5) -> dict[str, Any]:
     room = paper_a_room()
     xs, ys = PAPER_A_GRID_X_M, PAPER_A_GRID_Y_M
     grid_index = GraphIndex(grid_graph(xs, ys), size_x_m=room.size_x_m, size_y_m=room.size_y_m)
-    grid_ms, graph_ms, longer, ratios = [], [], 0, []
+    grid_ms: list[float] = []
+    graph_ms: list[float] = []
+    ratios: list[float] = []
+    longer = 0
     for _ in range(routes):
         start = (float(rng.uniform(0, room.size_x_m)), float(rng.uniform(0, room.size_y_m)))
         target = (float(rng.choice(xs)), float(rng.choice(ys)))
@@ -44,7 +47,7 @@ def run(routes: int, out: Path, seed: int = 5) -> dict[str, Any]:
         t2 = time.perf_counter()
         grid_ms.append((t1 - t0) * 1000)
         graph_ms.append((t2 - t1) * 1000)
-        if paper.success and ours.success:
+        if paper.success and ours.success and paper.length_m is not None and ours.length_m is not None:
             longer += int(ours.length_m > paper.length_m + 1e-9)
             if paper.length_m > 0:
                 ratios.append(ours.length_m / paper.length_m)
@@ -52,14 +55,14 @@ def run(routes: int, out: Path, seed: int = 5) -> dict[str, Any]:
     t0 = time.perf_counter()
     corridor_index = GraphIndex(corridor)
     build_ms = (time.perf_counter() - t0) * 1000
-    corridor_ms = []
+    corridor_ms: list[float] = []
     for _ in range(routes):
         start = (float(rng.uniform(0.5, 49.5)), float(rng.uniform(0.5, 19.5)))
         goal = (float(rng.uniform(0.5, 49.5)), float(rng.uniform(0.5, 19.5)))
         t0 = time.perf_counter()
         plan_graph(corridor_index, start, goal)
         corridor_ms.append((time.perf_counter() - t0) * 1000)
-    result = {
+    result: dict[str, Any] = {
         "benchmark": "navigation",
         "machine": machine_facts(),
         "routes": routes,
@@ -68,17 +71,26 @@ def run(routes: int, out: Path, seed: int = 5) -> dict[str, Any]:
         "corridor_1000": {"nodes": len(corridor.nodes), "edges": len(corridor.edges), "index_build_ms": build_ms,
                           "graph_ms": summarize(corridor_ms)},
     }  # fmt: skip
-    rows = [
-        ["Paper A grid (9 nodes)", "grid (Paper A)", fmt(result["paper_a_grid"]["grid_ms"]["median"], 1, 3),
-         fmt(result["paper_a_grid"]["grid_ms"]["p95"], 1, 3), "—"],
-        ["Paper A grid (9 nodes)", "graph (ours)", fmt(result["paper_a_grid"]["graph_ms"]["median"], 1, 3),
-         fmt(result["paper_a_grid"]["graph_ms"]["p95"], 1, 3),
-         f"mean {fmt(result['paper_a_grid']['length_ratio_graph_over_grid']['mean'], 1, 3)}; longer: {longer}"],
-        [f"corridors ({len(corridor.nodes)} nodes)", "graph (ours)", fmt(result["corridor_1000"]["graph_ms"]["median"], 1, 3),
-         fmt(result["corridor_1000"]["graph_ms"]["p95"], 1, 3), "—"],
-    ]  # fmt: skip
-    print(table(f"Route planning time per route, ms ({routes} routes each)",
-                ["network", "planner", "median", "p95", "length graph / grid"], rows))  # fmt: skip
+    print(render(result))
     write_json(out, result)
     print(f"wrote {out}")
     return result
+
+
+def render(result: dict[str, Any]) -> str:
+    """The table of a ``vlp bench navigation`` run, from its JSON (as printed during the run)."""
+    grid, corridor, routes = result["paper_a_grid"], result["corridor_1000"], result["routes"]
+    ratio = fmt(grid["length_ratio_graph_over_grid"]["mean"], 1, 3)
+    rows = [
+        ["Paper A grid (9 nodes)", "grid (Paper A)", fmt(grid["grid_ms"]["median"], 1, 3),
+         fmt(grid["grid_ms"]["p95"], 1, 3), "—"],
+        ["Paper A grid (9 nodes)", "graph (ours)", fmt(grid["graph_ms"]["median"], 1, 3),
+         fmt(grid["graph_ms"]["p95"], 1, 3), f"mean {ratio}; longer: {grid['graph_longer_than_grid']}"],
+        [f"corridors ({corridor['nodes']} nodes)", "graph (ours)", fmt(corridor["graph_ms"]["median"], 1, 3),
+         fmt(corridor["graph_ms"]["p95"], 1, 3), "—"],
+    ]  # fmt: skip
+    return table(
+        f"Route planning time per route, ms ({routes} routes each)",
+        ["network", "planner", "median", "p95", "length graph / grid"],
+        rows,
+    )

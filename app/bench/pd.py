@@ -127,6 +127,14 @@ def bench_timing(
     return {"snr_db": snr_db, "points": len(grid), "rows": rows}
 
 
+def render(result: dict[str, Any]) -> str:
+    """Every table of a ``vlp bench pd`` run, from its JSON (as printed during the run)."""
+    parts = [render_snr(section) for section in result["snr"]]
+    if "timing" in result:
+        parts.append(render_timing(result["timing"]))
+    return "\n".join(parts)
+
+
 def render_timing(section: dict[str, Any]) -> str:
     rows = [[r["solver"], fmt(r["ms"]["median"], 1, 3), fmt(r["ms"]["p95"], 1, 3), fmt(r["ms"]["max"], 1, 3)]
             for r in section["rows"]]  # fmt: skip

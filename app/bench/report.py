@@ -1,11 +1,12 @@
-"""Benchmark reporting: summary statistics, plain-text tables, JSON files, machine facts."""
+"""Benchmark reporting: summary statistics, Markdown tables, JSON files, machine facts, README regions."""
 
 from __future__ import annotations
 
 import json
 import os
 import platform
-from collections.abc import Sequence
+import re
+from collections.abc import Callable, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -71,3 +72,59 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+# --- README rendering -----------------------------------------------------------------------------
+
+#: where the benchmark results quoted in the README are committed
+DEFAULT_RESULTS_DIR = Path(__file__).resolve().parents[2] / "docs" / "benchmarks"
+DEFAULT_README = Path(__file__).resolve().parents[2] / "README.md"
+
+_REGION = re.compile(
+    r"(?P<start><!-- bench:(?P<name>[a-z0-9_-]+) (?P<file>[A-Za-z0-9_.-]+\.json)(?: (?P<section>[a-z_]+))? -->\n)"
+    r"(?P<body>.*?)"
+    r"(?P<end><!-- /bench:(?P=name) -->)",
+    re.DOTALL,
+)
+
+
+def _renderers() -> dict[str, Callable[[dict[str, Any]], str]]:
+    from app.bench import camera, navigation, pd
+
+    return {
+        "camera": camera.render,
+        "camera.decode_rate": lambda r: camera.render_decode_rate(r["decode_rate"]),
+        "pd": pd.render,
+        "navigation": navigation.render,
+    }
+
+
+def render_region(result: dict[str, Any], section: str | None) -> str:
+    """The Markdown of one README region: a benchmark's tables (or one ``section``) from its JSON result.
+
+    Table titles become level-4 headings (the README nests them under one heading per benchmark).
+    """
+    benchmark = str(result["benchmark"])
+    key = benchmark if section is None else f"{benchmark}.{section}"
+    renderer = _renderers().get(key)
+    if renderer is None:
+        raise ValueError(f"no renderer for benchmark {benchmark!r} section {section!r}")
+    text = renderer(result)
+    return re.sub(r"^### ", "#### ", text, flags=re.MULTILINE)
+
+
+def render_readme(readme: str, results_dir: Path) -> str:
+    """The README with every ``<!-- bench:NAME FILE.json [SECTION] -->`` … ``<!-- /bench:NAME -->`` region
+    re-rendered from ``results_dir/FILE.json``; text outside the regions is kept as it is."""
+
+    def replace(match: re.Match[str]) -> str:
+        path = results_dir / match["file"]
+        result = json.loads(path.read_text())
+        return match["start"] + "\n" + render_region(result, match["section"]) + "\n" + match["end"]
+
+    return _REGION.sub(replace, readme)
+
+
+def readme_regions(readme: str) -> list[str]:
+    """Names of the benchmark regions in a README, in order."""
+    return [m["name"] for m in _REGION.finditer(readme)]

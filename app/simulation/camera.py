@@ -32,6 +32,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
+from typing import cast
 
 import cv2
 import numpy as np
@@ -683,7 +684,10 @@ def simulate_frame(
         ok, buf = cv2.imencode(".jpg", image, [int(cv2.IMWRITE_JPEG_QUALITY), int(opts.jpeg_quality)])
         if not ok:  # pragma: no cover - OpenCV always encodes a uint8 grey image
             raise RuntimeError("JPEG encoding failed")
-        image = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+        decoded = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+        # OpenCV decodes the JPEG it has just encoded; IMREAD_GRAYSCALE gives 8-bit grey
+        assert decoded is not None
+        image = cast("NDArray[np.uint8]", decoded)
 
     return SimulatedFrame(
         image=image,
@@ -722,19 +726,37 @@ def _render_coverage(
         map_x = (uu[None, :] - bu0 - np.float32(vel[0]) * tau[:, None]).astype(np.float32)
         row_src = (vv - bv0 - np.float32(vel[1]) * tau)[:, None]
         map_y = np.broadcast_to(row_src, (height, width)).astype(np.float32)
-        cov = cv2.remap(
-            cov, map_x, map_y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0
+        # remap, filter2D (ddepth −1) and GaussianBlur keep the float32 depth of cov
+        cov = cast(
+            "NDArray[np.float32]",
+            cv2.remap(
+                cov,
+                map_x,
+                map_y,
+                interpolation=cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=0.0,
+            ),
         )
         # motion during the exposure: a line of length |vel|·T_exp along the motion (§1.5 blur)
         k = _line_kernel(float(np.hypot(*vel)) * camera.exposure_s, math.atan2(vel[1], vel[0]))
         if k is not None:
-            cov = cv2.filter2D(cov, -1, k.astype(np.float32), borderType=cv2.BORDER_CONSTANT)
+            cov = cast(
+                "NDArray[np.float32]",
+                cv2.filter2D(cov, -1, k.astype(np.float32), borderType=cv2.BORDER_CONSTANT),
+            )
     if extra_kernel is not None:
-        cov = cv2.filter2D(cov, -1, extra_kernel.astype(np.float32), borderType=cv2.BORDER_CONSTANT)
+        cov = cast(
+            "NDArray[np.float32]",
+            cv2.filter2D(cov, -1, extra_kernel.astype(np.float32), borderType=cv2.BORDER_CONSTANT),
+        )
     if opts.optical_blur_sigma_px > 0:
         # §1.5: Gaussian PSF applied before the temporal (rolling-shutter) model
         sigma = opts.optical_blur_sigma_px
-        cov = cv2.GaussianBlur(cov, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_CONSTANT)
+        cov = cast(
+            "NDArray[np.float32]",
+            cv2.GaussianBlur(cov, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_CONSTANT),
+        )
     return cov
 
 

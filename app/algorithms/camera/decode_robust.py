@@ -64,6 +64,7 @@ import math
 from collections.abc import Collection
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import cast
 
 import numpy as np
 import scipy.fft
@@ -288,7 +289,7 @@ def _coarse_bank(
     _, step_c, m_steps = _coarse_grid(slot_time_s, row_time_s)
     period = slots.shape[1] * slot_time_s
     phases = np.arange(0.0, period, step_c)
-    t0 = (np.arange(nfft) * step_c)[None, :]
+    t0 = cast(FloatArray, (np.arange(nfft) * step_c)[None, :])  # int array × float: float64
     g = _mean_levels(slots, slot_time_s, t0, t0 + exposure_s)
     # Pearson is offset-invariant: centring G keeps the energy sums free of cancellation
     g -= g.mean(axis=1, keepdims=True)

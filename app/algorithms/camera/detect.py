@@ -29,6 +29,7 @@ Pixel convention: (u, v) = (column, row), pixel centres at integers.
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import cv2
 import numpy as np
@@ -110,7 +111,7 @@ def _close_vertical(binary_u8: NDArray[np.uint8], gap_px: int) -> NDArray[np.uin
     # pad so that dilation does not leak across the frame border and erosion does not eat the edge
     padded = cv2.copyMakeBorder(binary_u8, gap_px, gap_px, 0, 0, cv2.BORDER_CONSTANT, value=0)
     closed = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
-    return closed[gap_px:-gap_px]
+    return cast("NDArray[np.uint8]", closed[gap_px:-gap_px])  # morphology keeps the uint8 depth
 
 
 #: a lamp's lit stripes stand at least this far (grey levels) above the frame's median (the ceiling)
@@ -196,7 +197,12 @@ def detect_leds(
     if int(downscale) < 1:
         raise ValueError(f"downscale must be ≥ 1, got {downscale}")
     f = int(downscale)
-    small = grey if f == 1 else cv2.resize(grey, (W // f, H // f), interpolation=cv2.INTER_AREA)
+    # resizing keeps the uint8 depth
+    small = (
+        grey
+        if f == 1
+        else cast("NDArray[np.uint8]", cv2.resize(grey, (W // f, H // f), interpolation=cv2.INTER_AREA))
+    )
     if small.size == 0:
         return []
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -105,7 +106,10 @@ def decode_frame(
         raise MeasurementTooLarge(
             f"the {kind.upper()} frame has {width}×{height} pixels; the limit is {max_pixels}"
         )
-    grey = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
-    if grey is None:
+    # IMREAD_GRAYSCALE (without IMREAD_ANYDEPTH) always decodes to 8-bit grey
+    decoded = cast(
+        "NDArray[np.uint8] | None", cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
+    )
+    if decoded is None:
         raise MeasurementRejected(f"the {kind.upper()} frame could not be decoded (truncated or corrupt)")
-    return DecodedFrame(grey=grey, format=kind)
+    return DecodedFrame(grey=decoded, format=kind)

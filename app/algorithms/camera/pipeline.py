@@ -25,7 +25,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import cv2
 import numpy as np
@@ -167,10 +167,10 @@ def prepare_frame(
     distortion = np.asarray(spec.distortion, dtype=float)
     mirrored = spec.mirrored
     if mirrored:
-        grey = cv2.flip(grey, 1)
+        grey = cast("NDArray[np.uint8]", cv2.flip(grey, 1))  # flip and rotate keep the uint8 depth
     rotated = spec.readout_axis == "columns"
     if rotated:
-        grey = cv2.rotate(grey, cv2.ROTATE_90_CLOCKWISE)
+        grey = cast("NDArray[np.uint8]", cv2.rotate(grey, cv2.ROTATE_90_CLOCKWISE))
         fx, fy, cx, cy = fy, fx, (height - 1) - cy, cx
         # p_new = Rz(+90°) p_old (x' = −y, y' = x), so R_device_new = R_device_cam · Rz(+90°)ᵀ
         R_device_cam = R_device_cam @ geometry.rot_z(-math.pi / 2)

@@ -13,7 +13,7 @@ a tilt grows with its off-axis angle), and their decoding is most reliable (leas
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Literal
+from typing import Literal, TypedDict, Unpack
 
 import numpy as np
 
@@ -31,6 +31,17 @@ Method = Literal["pose", "dual", "dual_legacy", "single"]
 METHODS: tuple[str, ...] = ("pose", "dual", "dual_legacy", "single")
 
 
+class PoseOptions(TypedDict, total=False):
+    """The keyword options of :func:`solve_pose` that :func:`solve_camera_fix` forwards."""
+
+    pixel_sigma_px: float
+    diameter_sigma_px: float
+    heading_sigma_deg: float
+    tilt_sigma_deg: float
+    outlier_threshold_px: float
+    diameter_model: Literal["major_axis", "area_equivalent"]
+
+
 def rank_by_centrality(
     observations: Sequence[LedObservation], camera: CameraIntrinsics
 ) -> list[LedObservation]:
@@ -45,7 +56,7 @@ def solve_camera_fix(
     imu: ImuAttitude | None,
     *,
     method: Method = "pose",
-    **pose_options: object,
+    **pose_options: Unpack[PoseOptions],
 ) -> PoseEstimate:
     """Camera fix from the decoded LEDs of one frame.
 

@@ -285,7 +285,7 @@ def _residuals_batch(
 _JAC_STEPS = np.array([1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6])
 
 
-def _jacobian(params, data, idx, camera, imu, use_heading, s) -> np.ndarray:  # type: ignore[no-untyped-def]
+def _jacobian(params, data, idx, camera, imu, use_heading, s) -> np.ndarray:
     """Forward-difference Jacobian (M, 6) of the residuals from one batched evaluation of 7 points."""
     batch = np.vstack([params, params + np.diag(_JAC_STEPS)])
     r = _residuals_batch(batch, data, idx, camera, imu, use_heading, s)
@@ -586,6 +586,7 @@ def solve_pose(
         if np.array_equal(new_idx, idx):
             break
         idx, params0 = new_idx, sol.x
+    assert sol_idx is not None  # set by the loop's first pass (2n + 2 ≥ 4 passes, none exits before it)
     if not np.array_equal(sol_idx, idx):  # the loop ran out after changing the consensus
         sol = _refine(params0, data, idx, camera, imu, use_heading, s)
         if sol.status <= 0 or not np.all(np.isfinite(sol.x)):
@@ -688,6 +689,7 @@ def _best_hypothesis(
     for start in starts:
         use_heading = imu is not None and imu.heading_deg is not None
         if use_heading:
+            assert imu is not None and imu.heading_deg is not None  # implied by use_heading
             diff = abs(geometry.angle_diff_deg(math.degrees(start[3]), imu.heading_deg))
             use_heading = diff <= HEADING_CONSISTENCY_DEG
         cost, idx = _msac_cost(start, data, camera, imu, use_heading, s)

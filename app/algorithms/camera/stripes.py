@@ -15,6 +15,7 @@ Two profiles are offered:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -66,7 +67,7 @@ def to_grey_u8(image: NDArray) -> NDArray[np.uint8]:
         return arr
     if arr.ndim == 3 and arr.shape[2] == 3 and arr.dtype == np.uint8:
         # same BT.601 weights as to_grey (Paper A step 3), done by OpenCV in fixed point
-        return cv2.cvtColor(arr, cv2.COLOR_BGR2GRAY)
+        return cast("NDArray[np.uint8]", cv2.cvtColor(arr, cv2.COLOR_BGR2GRAY))  # uint8 in, uint8 out
     return np.clip(np.rint(to_grey(arr)), 0, 255).astype(np.uint8)
 
 

@@ -13,6 +13,7 @@ only the (x, y) block is used (2×2 bound).
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -42,7 +43,7 @@ def bound_from_fisher(fisher: FloatArray) -> CrlbResult:
     k = fisher.shape[0]
     if not np.all(np.isfinite(fisher)) or np.linalg.cond(fisher) > 1e12:
         return CrlbResult(np.full((k, k), np.inf), math.inf, fisher)
-    cov = np.linalg.inv(fisher)
+    cov = cast(FloatArray, np.linalg.inv(fisher))  # float64 in, float64 out
     trace = float(np.trace(cov))
     return CrlbResult(cov, math.sqrt(trace) if trace >= 0 else math.inf, fisher)
 

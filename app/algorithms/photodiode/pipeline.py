@@ -21,7 +21,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -192,9 +192,9 @@ def despread_stream(
     if stream.sample_rate_hz % stream.chip_rate_hz > 1e-9 * stream.sample_rate_hz:
         raise MeasurementRejected("sample_rate_hz must be an integer multiple of chip_rate_hz")
     try:
-        codes = spreading_codes(
-            stream.code_scheme, stream.code_length, [led.cdma_code_index for led in coded]
-        )
+        # coded holds only the LEDs whose cdma_code_index is not None
+        code_indices = cast("list[int]", [led.cdma_code_index for led in coded])
+        codes = spreading_codes(stream.code_scheme, stream.code_length, code_indices)
     except ValueError as error:
         raise MeasurementRejected(f"stream codes: {error}") from error
     try:
@@ -237,6 +237,7 @@ def locate_from_powers(
     if options.known_height_m is not None and not 0 <= options.known_height_m < venue.size_z_m:
         raise MeasurementRejected(f"known_height_m must lie within the venue's height 0–{venue.size_z_m} m")
     start = time.perf_counter()
+    sigmas: FloatArray | None
     if stream is not None:
         leds, powers, sigmas = despread_stream(venue, stream)
         timings["despread_ms"] = (time.perf_counter() - start) * 1000

@@ -169,6 +169,8 @@ def _initial_population(rng: np.random.Generator, shape: tuple[int, int], params
                 best, best_sim = cand, sim
             if sim <= params.similarity_threshold:  # eq. 9: regenerate while ζ > ζ0
                 break
+        # the first of the ≥ 1 draws (max_similarity_retries ≥ 1) always sets best: its sim < inf
+        assert best is not None
         pop[i] = best
     return pop
 
@@ -207,8 +209,8 @@ def _mutate(pop: Genome, rng: np.random.Generator, params: ImmuneParams) -> Geno
     s, n_chrom, bits = pop.shape
     out = pop.copy()
     for i in np.flatnonzero(rng.random(s) < params.mutation_prob):
-        j = int(rng.integers(0, s - 1))
-        j += j >= i
+        j: int | np.intp = int(rng.integers(0, s - 1))
+        j += j >= i  # int + numpy bool: j becomes a numpy integer
         c = int(rng.integers(0, n_chrom))
         a = int(rng.integers(0, bits))
         b = int(rng.integers(a + 1, bits + 1))

@@ -47,6 +47,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -135,7 +136,7 @@ class _Problem:
         self.height_m = height_m
         # plain-float copies for the inner loop (channel.power_and_gradient_at)
         self._rows = led_rows(arr)
-        self._normal_t = tuple(float(v) for v in normal.reshape(3))
+        self._normal_t = cast("tuple[float, float, float]", tuple(float(v) for v in normal.reshape(3)))
         self._y_list = [float(v) for v in y]
         self._w_list = [float(v) for v in w]
         self._cache_x: FloatArray | None = None
@@ -521,10 +522,12 @@ def solve_lsq(
         return failure(
             f"measurements inconsistent with the channel model (reduced χ² = {2 * fit.cost / dof:.0f})"
         )
-    cov_k: FloatArray | None = np.linalg.inv(jac.T @ jac)  # (Jᵀ W J)⁻¹ with W = diag(1/σ²)
+    # (Jᵀ W J)⁻¹ with W = diag(1/σ²); float64 in, float64 out
+    inv_jtj = cast(FloatArray, np.linalg.inv(jac.T @ jac))
+    cov_k: FloatArray | None = inv_jtj
     if s_all is None:
         # scale by the residual variance s² = 2 cost / (L − k); undefined without redundancy
-        cov_k = cov_k * (2.0 * fit.cost / dof) if dof >= 1 else None
+        cov_k = inv_jtj * (2.0 * fit.cost / dof) if dof >= 1 else None
     covariance = None
     if cov_k is not None:
         covariance = np.zeros((3, 3))

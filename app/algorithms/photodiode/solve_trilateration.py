@@ -21,6 +21,7 @@ LED tilt and receiver tilt are ignored here; :mod:`solve_lsq` models both.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -88,7 +89,8 @@ def height_candidates(
     grid = np.linspace(z_lo, z_hi, n_grid)
     pos, cost = height_profile(arr, p, grid)
     interior = np.flatnonzero((cost[1:-1] <= cost[:-2]) & (cost[1:-1] <= cost[2:])) + 1
-    idx = list(interior)
+    # np.intp and int indices mixed: numpy's index stubs accept a list of either but not of both
+    idx: list[Any] = list(interior)
     if cost[0] < cost[1]:
         idx.append(0)
     if cost[-1] < cost[-2]:
