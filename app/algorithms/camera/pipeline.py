@@ -126,7 +126,7 @@ PixelMap = Callable[[float, float], tuple[float, float]]
 
 def prepare_frame(
     grey: NDArray[np.uint8], spec: CameraSpec
-) -> tuple[NDArray[np.uint8], CameraIntrinsics, PixelMap]:
+) -> tuple[NDArray[np.uint8], CameraIntrinsics, float, PixelMap]:
     """Make the frame a plain pinhole image whose shutter reads rows; adapt the intrinsics to match.
 
     * Mirrored (front-camera) frames are flipped back left-right: u ← W − 1 − u. The profile's intrinsics
@@ -136,7 +136,8 @@ def prepare_frame(
       old one turned by +90° about the optical axis, so u' = H − 1 − v, v' = u, f'x = fy, f'y = fx,
       c'x = H − 1 − cy, c'y = cx, and R_device_cam' = R_device_cam · Rz(−90°).
     * A frame whose size differs from the profile's but has the same aspect ratio (a downscaled photo)
-      scales the intrinsics by the same factor.
+      scales the intrinsics by the same factor s, and its row time by 1/s: each of its rows spans 1/s
+      sensor rows, so a tone's stripe period 1/(f·t_row) (docs/physics.md §1.1) holds with t_row' = t_row/s.
 
     Parameters
     ----------
@@ -151,6 +152,8 @@ def prepare_frame(
         The prepared frame (C-contiguous).
     camera : CameraIntrinsics
         Intrinsics of the prepared frame.
+    row_time_s : float
+        Rolling-shutter time per row of the prepared frame, seconds.
     to_upload_px : callable
         Maps a pixel (u, v) of the prepared frame back to the uploaded frame's.
 
@@ -193,7 +196,7 @@ def prepare_frame(
             u = (width - 1) - u
         return float(u), float(v)
 
-    return np.ascontiguousarray(grey), camera, to_upload_px
+    return np.ascontiguousarray(grey), camera, spec.row_time_s / scale, to_upload_px
 
 
 def _scale_to_profile(width: int, height: int, spec: CameraSpec) -> float:
@@ -437,12 +440,12 @@ def locate_from_frame(
     """
     timings: dict[str, float] = {}
     start = time.perf_counter()
-    prepared, intrinsics, to_upload_px = prepare_frame(grey, camera)
+    prepared, intrinsics, row_time_s, to_upload_px = prepare_frame(grey, camera)
     attitude = venue_attitude(imu, venue.y_axis_azimuth_deg)
     timings["prepare_ms"] = (time.perf_counter() - start) * 1000.0
 
     estimate, observed, stage_ms = run_on_prepared_frame(
-        prepared, intrinsics, camera.row_time_s, camera.exposure_s, venue.leds, attitude,
+        prepared, intrinsics, row_time_s, camera.exposure_s, venue.leds, attitude,
         decoder=decoder, solver=solver, centre=centre,
     )  # fmt: skip
     timings.update(stage_ms)
