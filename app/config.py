@@ -44,7 +44,14 @@ class Settings(BaseSettings):
     max_image_pixels: int = Field(
         52_000_000, gt=0, description="Largest decoded image accepted (width × height pixels)."
     )
-    max_leds_per_venue: int = Field(10_000, gt=0)
+    max_leds_per_venue: int = Field(
+        10_000,
+        gt=0,
+        description=(
+            "Most LEDs one venue may hold: a longer map or CSV upload is refused with 422, adding an LED "
+            "to a full venue with 409."
+        ),
+    )
 
     # --- auth -------------------------------------------------------------------------
     auth_enabled: bool = Field(True, description="Require API keys. Disable only for local experiments.")

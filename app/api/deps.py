@@ -1,20 +1,22 @@
-"""Request dependencies: settings, a database session per request, and API-key auth."""
+"""Request dependencies: settings, a database session per request, API-key auth, conditional headers, pages."""
 
 from __future__ import annotations
 
 import re
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import Annotated
 
-from fastapi import Depends, Header, Path, Request
+from fastapi import Depends, Header, Path, Query, Request
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
+from app.api.schemas.common import MAX_DB_ID
 from app.config import Settings
 from app.errors import Forbidden, InvalidInput, Unauthenticated
 from app.persistence.models import ApiKey
 from app.services import api_keys
-from app.services.venues import IfMatch
+from app.services.venues import ETagList, Preconditions
 
 
 def get_settings_dep(request: Request) -> Settings:
@@ -33,7 +35,6 @@ def get_session(request: Request) -> Iterator[Session]:
 SettingsDep = Annotated[Settings, Depends(get_settings_dep)]
 
 #: ids are 64-bit database integers; larger numbers are refused (422) instead of overflowing the driver
-MAX_DB_ID = 2**63 - 1
 DbId = Annotated[int, Path(ge=1, le=MAX_DB_ID, description="Resource id.")]
 SessionDep = Annotated[Session, Depends(get_session)]
 
@@ -79,28 +80,73 @@ AdminKey = Annotated[ApiKey | None, Depends(require_role("admin"))]
 _ETAG_PATTERN = re.compile(r'^(W/)?"(\d+)"$')
 
 
-def parse_if_match(
-    if_match: Annotated[str | None, Header(description='ETag of the LED map, e.g. "7"')] = None,
-) -> IfMatch:
-    """Parse If-Match into None (absent), "*" or the set of map versions it names."""
-    if if_match is None:
+def parse_entity_tags(header: str, value: str | None, *, weak: bool) -> ETagList:
+    """Parse an If-Match / If-None-Match value into None (absent), ``"*"`` or the map versions it names.
+
+    ``weak=False`` (If-Match, RFC 9110 §13.1.1: strong comparison): a weak tag ``W/"7"`` never matches,
+    so it is left out. ``weak=True`` (If-None-Match, §13.1.2: weak comparison): ``W/"7"`` names
+    version 7. A tag that is not a quoted version is 422 for If-Match; for If-None-Match it cannot
+    match any ETag we send, so it is skipped.
+    """
+    if value is None:
         return None
-    value = if_match.strip()
+    value = value.strip()
     if value == "*":
         return "*"
     versions = set()
     for part in value.split(","):
         match = _ETAG_PATTERN.match(part.strip())
         if not match:
-            raise InvalidInput(f'If-Match must be "*" or quoted ETags such as "7", not {if_match!r}')
-        if match.group(1):  # RFC 9110 §13.1.1: If-Match uses the strong comparison; a weak tag never matches
+            if weak:
+                continue
+            raise InvalidInput(f'{header} must be "*" or quoted ETags such as "7", not {value!r}')
+        if match.group(1) and not weak:
             continue
         versions.add(int(match.group(2)))
     return frozenset(versions)
 
 
-IfMatchDep = Annotated[IfMatch, Depends(parse_if_match)]
+def read_preconditions(
+    if_match: Annotated[
+        str | None,
+        Header(description='Write only if the LED map is at one of these ETags, e.g. "7" (or * for any).'),
+    ] = None,
+    if_none_match: Annotated[
+        str | None,
+        Header(
+            description="GET: 304 while the map is at one of these ETags (or *). Writes: 412 if it is; "
+            "* always fails a write (the map exists)."
+        ),
+    ] = None,
+) -> Preconditions:
+    """The request's If-Match and If-None-Match (RFC 9110 §13.1), parsed; the one reader of both."""
+    return Preconditions(
+        if_match=parse_entity_tags("If-Match", if_match, weak=False),
+        if_none_match=parse_entity_tags("If-None-Match", if_none_match, weak=True),
+    )
+
+
+PreconditionsDep = Annotated[Preconditions, Depends(read_preconditions)]
 
 
 def map_etag(map_version: int) -> str:
+    """The (strong) ETag of an LED map at ``map_version``."""
     return f'"{map_version}"'
+
+
+@dataclass(frozen=True)
+class PageQuery:
+    """``?limit=&offset=`` of a list endpoint."""
+
+    limit: int
+    offset: int
+
+
+def read_page_query(
+    limit: Annotated[int, Query(ge=1, le=500)] = 100,
+    offset: Annotated[int, Query(ge=0, le=2**62)] = 0,
+) -> PageQuery:
+    return PageQuery(limit=limit, offset=offset)
+
+
+PageQueryDep = Annotated[PageQuery, Depends(read_page_query)]

@@ -7,11 +7,20 @@ import logging
 import re
 import time
 import uuid
+from typing import Any
 
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from app.api.problems import PROBLEM_MEDIA_TYPE, PROBLEM_TYPE_BASE
+from app.api.problems import (
+    INTERNAL_ERROR_CODE,
+    INTERNAL_ERROR_TITLE,
+    PROBLEM_MEDIA_TYPE,
+    error_problem_body,
+    http_problem_type,
+    problem_body,
+)
+from app.errors import PayloadTooLarge
 from app.observability import request_id_var
 
 access_logger = logging.getLogger("app.access")
@@ -50,11 +59,11 @@ class RequestContextMiddleware:
             if scope["type"] != "http" or status_holder["status"]:
                 raise  # the response already started: nothing sane to send
             status_holder["status"] = 500
-            await _send_problem(
-                send_with_id, 500, "internal-error", "Internal server error",
-                "the server failed to handle this request; the error was logged with the request id",
-                instance=scope.get("path"),
+            body = problem_body(
+                500, code=INTERNAL_ERROR_CODE, title=INTERNAL_ERROR_TITLE, instance=scope.get("path"),
+                detail="the server failed to handle this request; the error was logged with the request id",
             )  # fmt: skip
+            await _send_problem(send_with_id, 500, body)
         finally:
             if scope["type"] == "http":
                 access_logger.info(
@@ -103,10 +112,16 @@ class BodySizeLimitMiddleware:
             try:
                 declared_bytes = int(declared)
             except ValueError:
-                await _send_problem(send, 400, "bad-request", "Bad Request", "Content-Length is not a number")
+                code, title = http_problem_type(400)
+                body = problem_body(400, code=code, title=title, detail="Content-Length is not a number")
+                await _send_problem(send, 400, body)
                 return
             if declared_bytes > limit:
-                await _refuse_too_large(send, declared_bytes, limit, scope.get("path"))
+                too_large = PayloadTooLarge(
+                    f"request body of {declared_bytes} bytes is larger than the limit of {limit} bytes"
+                )
+                status, body = error_problem_body(too_large, instance=scope.get("path"))
+                await _send_problem(send, status, body)
                 return
 
         received = 0
@@ -123,26 +138,8 @@ class BodySizeLimitMiddleware:
         await self.app(scope, limited_receive, send)
 
 
-async def _refuse_too_large(send: Send, declared: int, limit: int, path: str | None) -> None:
-    await _send_problem(
-        send,
-        413,
-        "payload-too-large",
-        "Payload too large",
-        f"request body of {declared} bytes is larger than the limit of {limit} bytes",
-        instance=path,
-    )
-
-
-async def _send_problem(
-    send: Send, status: int, code: str, title: str, detail: str, *, instance: str | None = None
-) -> None:
-    body = {"type": PROBLEM_TYPE_BASE + code, "title": title, "status": status, "detail": detail}
-    if instance:
-        body["instance"] = instance
-    request_id = request_id_var.get()
-    if request_id:
-        body["request_id"] = request_id
+async def _send_problem(send: Send, status: int, body: dict[str, Any]) -> None:
+    """Send a problem body (built by :func:`app.api.problems.problem_body`) as the whole response."""
     payload = json.dumps(body).encode()
     await send(
         {

@@ -8,6 +8,7 @@ that does not leak internals.
 
 from __future__ import annotations
 
+from http import HTTPStatus
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -21,6 +22,9 @@ from app.observability import request_id_var
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 PROBLEM_TYPE_BASE = "https://vlp.dev/problems/"
+#: the problem type of a bug (an unhandled exception), answered by ``RequestContextMiddleware``
+INTERNAL_ERROR_CODE = "internal-error"
+INTERNAL_ERROR_TITLE = "Internal server error"
 
 STATUS_BY_ERROR: tuple[tuple[type[errors.VlpError], int], ...] = (
     (errors.NotFound, 404),
@@ -35,16 +39,14 @@ STATUS_BY_ERROR: tuple[tuple[type[errors.VlpError], int], ...] = (
 )
 
 
-def problem_response(
-    status: int,
-    *,
-    code: str,
-    title: str,
-    detail: str,
-    instance: str | None = None,
-    headers: dict[str, str] | None = None,
-    **extra: Any,
-) -> JSONResponse:
+def problem_body(
+    status: int, *, code: str, title: str, detail: str, instance: str | None = None, **extra: Any
+) -> dict[str, Any]:
+    """The one builder of an RFC 9457 problem body (JSON-ready); the handlers and the middleware use it.
+
+    ``type`` is :data:`PROBLEM_TYPE_BASE` + ``code``; the current request id is added; ``extra`` members
+    that are None are left out.
+    """
     body: dict[str, Any] = {
         "type": PROBLEM_TYPE_BASE + code,
         "title": title,
@@ -57,9 +59,31 @@ def problem_response(
     if request_id:
         body["request_id"] = request_id
     body.update({k: v for k, v in extra.items() if v is not None})
-    return JSONResponse(
-        jsonable_encoder(body), status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers
+    return jsonable_encoder(body)
+
+
+def error_problem_body(error: errors.VlpError, *, instance: str | None = None) -> tuple[int, dict[str, Any]]:
+    """Status and problem body of a domain error."""
+    status = status_for(error)
+    body = problem_body(
+        status, code=error.code, title=error.title, detail=error.detail, instance=instance, **error.extra
     )
+    return status, body
+
+
+def problem_response(
+    status: int,
+    *,
+    code: str,
+    title: str,
+    detail: str,
+    instance: str | None = None,
+    headers: dict[str, str] | None = None,
+    **extra: Any,
+) -> JSONResponse:
+    """A problem+json response with the body of :func:`problem_body`."""
+    body = problem_body(status, code=code, title=title, detail=detail, instance=instance, **extra)
+    return JSONResponse(body, status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers)
 
 
 def status_for(error: errors.VlpError) -> int:
@@ -71,17 +95,9 @@ def status_for(error: errors.VlpError) -> int:
 
 async def _vlp_error(request: Request, error: Exception) -> JSONResponse:
     assert isinstance(error, errors.VlpError)
-    status = status_for(error)
+    status, body = error_problem_body(error, instance=request.url.path)
     headers = {"WWW-Authenticate": 'ApiKey header="X-API-Key"'} if status == 401 else None
-    return problem_response(
-        status,
-        code=error.code,
-        title=error.title,
-        detail=error.detail,
-        instance=request.url.path,
-        headers=headers,
-        **error.extra,
-    )
+    return JSONResponse(body, status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers)
 
 
 async def _validation_error(request: Request, error: Exception) -> JSONResponse:
@@ -103,21 +119,27 @@ async def _validation_error(request: Request, error: Exception) -> JSONResponse:
 
 async def _http_error(request: Request, error: Exception) -> JSONResponse:
     assert isinstance(error, StarletteHTTPException)
-    from http import HTTPStatus
-
-    phrase = HTTPStatus(error.status_code).phrase
-    detail = error.detail if isinstance(error.detail, str) else phrase
-    code = phrase.lower().replace(" ", "-")
-    if error.status_code == 413:  # the same problem type as the middleware's Content-Length check
-        code, phrase = errors.PayloadTooLarge.code, errors.PayloadTooLarge.title
+    code, title = http_problem_type(error.status_code)
+    detail = error.detail if isinstance(error.detail, str) else title
     return problem_response(
         error.status_code,
         code=code,
-        title=phrase,
+        title=title,
         detail=detail,
         instance=request.url.path,
         headers=getattr(error, "headers", None),
     )
+
+
+def http_problem_type(status: int) -> tuple[str, str]:
+    """Problem ``code`` and ``title`` of a plain HTTP error: its reason phrase ("Not Found" → "not-found").
+
+    413 shares the domain type of :class:`~app.errors.PayloadTooLarge`, however it was detected.
+    """
+    if status == 413:
+        return errors.PayloadTooLarge.code, errors.PayloadTooLarge.title
+    phrase = HTTPStatus(status).phrase
+    return phrase.lower().replace(" ", "-"), phrase
 
 
 def install_problem_handlers(app: FastAPI) -> None:

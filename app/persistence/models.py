@@ -78,7 +78,11 @@ class Controller(TimestampMixin, Base):
 
 
 class Led(TimestampMixin, Base):
-    """One ceiling LED of a venue: where it is, what it sends, how it radiates."""
+    """One ceiling LED of a venue: where it is, what it sends, how it radiates.
+
+    The columns after ``venue_id`` are the LED's fields (:data:`LED_FIELD_COLUMNS`); their order here is
+    the column order of the LED-map CSV.
+    """
 
     __tablename__ = "led"
 
@@ -89,13 +93,13 @@ class Led(TimestampMixin, Base):
     y_m: Mapped[float] = mapped_column(Float)
     z_m: Mapped[float] = mapped_column(Float)
     diameter_m: Mapped[float] = mapped_column(Float)
+    beacon_scheme: Mapped[str] = mapped_column(String(32))
+    #: Manchester id, extended id, or tone frequency in Hz, by scheme
+    beacon_value: Mapped[int] = mapped_column(Integer)
     #: unit normal of the emitting face in the venue frame; (0, 0, -1) is straight down
     facing_x: Mapped[float] = mapped_column(Float, default=0.0)
     facing_y: Mapped[float] = mapped_column(Float, default=0.0)
     facing_z: Mapped[float] = mapped_column(Float, default=-1.0)
-    beacon_scheme: Mapped[str] = mapped_column(String(32))
-    #: Manchester id, extended id, or tone frequency in Hz, by scheme
-    beacon_value: Mapped[int] = mapped_column(Integer)
     # photodiode (Lambertian) model ------------------------------------------------------
     tx_power_w: Mapped[float | None] = mapped_column(Float, nullable=True)
     lambertian_order: Mapped[float | None] = mapped_column(Float, nullable=True)
@@ -127,6 +131,32 @@ class Led(TimestampMixin, Base):
         UniqueConstraint("controller_id", "channel"),
         CheckConstraint("diameter_m > 0", name="positive_diameter"),
     )
+
+
+#: columns that identify an LED or record its history rather than describe it
+_LED_BOOKKEEPING_COLUMNS = frozenset({"id", "venue_id", "created_at", "updated_at"})
+#: every column that describes an LED, in table order. The single list behind the LED service's
+#: column handling and the CSV codec's columns: a column added to :class:`Led` reaches both.
+LED_FIELD_COLUMNS: tuple[str, ...] = tuple(
+    column.key for column in Led.__table__.columns if column.key not in _LED_BOOKKEEPING_COLUMNS
+)
+
+
+def led_column_type(name: str) -> type:
+    """The Python type (``float``, ``int`` or ``str``) stored in the LED column ``name``."""
+    return Led.__table__.columns[name].type.python_type
+
+
+def led_column_default(name: str) -> Any:
+    """The value an LED column takes when a new LED does not give it (``None`` if it has no default)."""
+    default = Led.__table__.columns[name].default
+    return None if default is None else default.arg
+
+
+def led_column_required(name: str) -> bool:
+    """True when a new LED must give column ``name``: not nullable and without a default."""
+    column = Led.__table__.columns[name]
+    return not column.nullable and column.default is None
 
 
 class CameraProfile(TimestampMixin, Base):
@@ -232,11 +262,11 @@ class ApiKey(Base):
 
 
 # Counts shown in listings, computed in the same SELECT (no N+1 queries).
-Venue.led_count = column_property(  # type: ignore[attr-defined]
+Venue.led_count = column_property(
     select(func.count(Led.id)).where(Led.venue_id == Venue.id).correlate_except(Led).scalar_subquery(),
     deferred=False,
 )
-Controller.led_count = column_property(  # type: ignore[attr-defined]
+Controller.led_count = column_property(
     select(func.count(Led.id))
     .where(Led.controller_id == Controller.id)
     .correlate_except(Led)

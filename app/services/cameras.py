@@ -5,51 +5,40 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from sqlalchemy import func, or_, select
+from sqlalchemy import or_, select
 from sqlalchemy.orm import Session
 
-from app.errors import Conflict, InvalidInput, NotFound
+from app.errors import Conflict, InvalidInput
 from app.persistence.models import CameraProfile, StereoRig
-from app.services.unique_names import commit_named, ensure_name_free
+from app.persistence.queries import ResultPage, get_or_404, paginate
+from app.services.unique_names import create_named, delete_row, update_named
 
 
 def get_camera_profile(session: Session, profile_id: int) -> CameraProfile:
-    profile = session.get(CameraProfile, profile_id)
-    if profile is None:
-        raise NotFound(f"camera profile {profile_id} does not exist", camera_profile_id=profile_id)
-    return profile
+    return get_or_404(session, CameraProfile, profile_id)
 
 
-def list_camera_profiles(session: Session, *, limit: int, offset: int) -> tuple[list[CameraProfile], int]:
-    total = session.scalar(select(func.count(CameraProfile.id))) or 0
-    rows = list(session.scalars(select(CameraProfile).order_by(CameraProfile.id).limit(limit).offset(offset)))
-    return rows, total
+def list_camera_profiles(session: Session, *, limit: int, offset: int) -> ResultPage[CameraProfile]:
+    return paginate(session, CameraProfile, limit=limit, offset=offset)
 
 
 def create_camera_profile(session: Session, fields: Mapping[str, Any]) -> CameraProfile:
-    ensure_name_free(session, CameraProfile, fields["name"], "camera profile")
-    profile = CameraProfile(**fields)
-    session.add(profile)
-    commit_named(session, "camera profile", fields["name"])
-    session.refresh(profile)
-    return profile
+    return create_named(session, CameraProfile, fields, "camera profile")
 
 
 def update_camera_profile(session: Session, profile_id: int, changes: Mapping[str, Any]) -> CameraProfile:
+    """Change a profile; the principal point must stay inside the (possibly resized) image (422)."""
     profile = get_camera_profile(session, profile_id)
-    if "name" in changes and changes["name"] != profile.name:
-        ensure_name_free(session, CameraProfile, changes["name"], "camera profile")
-    for key, value in changes.items():
-        setattr(profile, key, value)
+    return update_named(session, profile, changes, "camera profile", check=_principal_point_inside)
+
+
+def _principal_point_inside(profile: CameraProfile) -> None:
     if not (0 <= profile.cx_px <= profile.width_px and 0 <= profile.cy_px <= profile.height_px):
-        session.rollback()
         raise InvalidInput("the principal point (cx_px, cy_px) must lie inside the image")
-    commit_named(session, "camera profile", profile.name)
-    session.refresh(profile)
-    return profile
 
 
 def delete_camera_profile(session: Session, profile_id: int) -> None:
+    """Delete a profile no stereo rig uses (409 otherwise)."""
     profile = get_camera_profile(session, profile_id)
     rigs = list(
         session.scalars(
@@ -60,52 +49,34 @@ def delete_camera_profile(session: Session, profile_id: int) -> None:
     )
     if rigs:
         raise Conflict(f"camera profile {profile_id} is part of stereo rig(s) {rigs}; delete those first")
-    session.delete(profile)
-    session.commit()
+    delete_row(session, profile)
 
 
 def get_stereo_rig(session: Session, rig_id: int) -> StereoRig:
-    rig = session.get(StereoRig, rig_id)
-    if rig is None:
-        raise NotFound(f"stereo rig {rig_id} does not exist", stereo_rig_id=rig_id)
-    return rig
+    return get_or_404(session, StereoRig, rig_id)
 
 
-def list_stereo_rigs(session: Session, *, limit: int, offset: int) -> tuple[list[StereoRig], int]:
-    total = session.scalar(select(func.count(StereoRig.id))) or 0
-    rows = list(session.scalars(select(StereoRig).order_by(StereoRig.id).limit(limit).offset(offset)))
-    return rows, total
+def list_stereo_rigs(session: Session, *, limit: int, offset: int) -> ResultPage[StereoRig]:
+    return paginate(session, StereoRig, limit=limit, offset=offset)
 
 
 def create_stereo_rig(session: Session, fields: Mapping[str, Any]) -> StereoRig:
-    ensure_name_free(session, StereoRig, fields["name"], "stereo rig")
-    _cameras_exist(session, fields["left_camera_id"], fields["right_camera_id"])
-    rig = StereoRig(**fields)
-    session.add(rig)
-    commit_named(session, "stereo rig", fields["name"])
-    session.refresh(rig)
-    return rig
+    """Add a rig of two different, existing camera profiles (422 otherwise)."""
+    return create_named(
+        session, StereoRig, fields, "stereo rig",
+        check=lambda f: _cameras_exist(session, f["left_camera_id"], f["right_camera_id"]),
+    )  # fmt: skip
 
 
 def update_stereo_rig(session: Session, rig_id: int, changes: Mapping[str, Any]) -> StereoRig:
-    rig = get_stereo_rig(session, rig_id)
-    if "name" in changes and changes["name"] != rig.name:
-        ensure_name_free(session, StereoRig, changes["name"], "stereo rig")
-    _cameras_exist(
-        session,
-        changes.get("left_camera_id", rig.left_camera_id),
-        changes.get("right_camera_id", rig.right_camera_id),
-    )
-    for key, value in changes.items():
-        setattr(rig, key, value)
-    commit_named(session, "stereo rig", rig.name)
-    session.refresh(rig)
-    return rig
+    return update_named(
+        session, get_stereo_rig(session, rig_id), changes, "stereo rig",
+        check=lambda rig: _cameras_exist(session, rig.left_camera_id, rig.right_camera_id),
+    )  # fmt: skip
 
 
 def delete_stereo_rig(session: Session, rig_id: int) -> None:
-    session.delete(get_stereo_rig(session, rig_id))
-    session.commit()
+    delete_row(session, get_stereo_rig(session, rig_id))
 
 
 def _cameras_exist(session: Session, left_id: int, right_id: int) -> None:

@@ -55,4 +55,4 @@ def _load_scene(session: Session, scene: Scene) -> None:
         fields = {k: v for k, v in asdict(led).items() if v is not None}
         fields["beacon"] = {"scheme": fields.pop("beacon_scheme"), "value": fields.pop("beacon_value")}
         leds.append(fields)
-    replace_led_map(session, venue.id, leds, if_match="*")
+    replace_led_map(session, venue.id, leds, "*")

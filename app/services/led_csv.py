@@ -1,13 +1,16 @@
 """LED maps as CSV: one LED per line, a header naming the columns.
 
-Columns (header required, order free; empty cell = not given)::
+The columns are the LED model's fields, in its order
+(:data:`app.persistence.models.LED_FIELD_COLUMNS`; header required, order free; empty cell = not
+given)::
 
     label,x_m,y_m,z_m,diameter_m,beacon_scheme,beacon_value,facing_x,facing_y,facing_z,
     tx_power_w,lambertian_order,half_power_angle_deg,calibrated_gain,calibrated_order,
     cdma_code_index,controller_id,channel
 
-Required: x_m, y_m, z_m, diameter_m, beacon_value. ``beacon_scheme`` defaults to the venue's
-default scheme. ``facing_*`` default to (0, 0, -1).
+Required: the columns a new LED must give (x_m, y_m, z_m, diameter_m, beacon_value), except
+``beacon_scheme``, which defaults to the venue's default scheme. ``facing_*`` default to (0, 0, -1).
+Each cell is read as its column's type (float, int or text), also taken from the model.
 """
 
 from __future__ import annotations
@@ -19,25 +22,34 @@ from collections.abc import Sequence
 from typing import Any
 
 from app.errors import InvalidInput
-from app.persistence.models import Led
+from app.persistence.models import (
+    LED_FIELD_COLUMNS,
+    Led,
+    led_column_default,
+    led_column_required,
+    led_column_type,
+)
+from app.services.leds import check_map_size
 
-FLOAT_COLUMNS = (
-    "x_m", "y_m", "z_m", "diameter_m", "facing_x", "facing_y", "facing_z", "tx_power_w",
-    "lambertian_order", "half_power_angle_deg", "calibrated_gain", "calibrated_order",
-)  # fmt: skip
-INT_COLUMNS = ("beacon_value", "cdma_code_index", "controller_id", "channel")
-TEXT_COLUMNS = ("label", "beacon_scheme")
-COLUMNS = ("label", "x_m", "y_m", "z_m", "diameter_m", "beacon_scheme", "beacon_value", "facing_x",
-           "facing_y", "facing_z", "tx_power_w", "lambertian_order", "half_power_angle_deg",
-           "calibrated_gain", "calibrated_order", "cdma_code_index", "controller_id", "channel")  # fmt: skip
-REQUIRED = ("x_m", "y_m", "z_m", "diameter_m", "beacon_value")
-MAX_ROWS = 10_000
+COLUMNS = LED_FIELD_COLUMNS
+FLOAT_COLUMNS = tuple(c for c in COLUMNS if led_column_type(c) is float)
+INT_COLUMNS = tuple(c for c in COLUMNS if led_column_type(c) is int)
+TEXT_COLUMNS = tuple(c for c in COLUMNS if led_column_type(c) is str)
+#: columns the CSV may leave out although the model needs them: filled from the venue
+VENUE_DEFAULTS = ("beacon_scheme",)
+REQUIRED = tuple(c for c in COLUMNS if led_column_required(c) and c not in VENUE_DEFAULTS)
+#: the nested API fields that the CSV spreads over several columns (``beacon_*``, ``facing_*``)
+NESTED_PREFIXES = ("beacon_", "facing_")
+FACING_COLUMNS = tuple(c for c in COLUMNS if c.startswith("facing_"))
 
 
-def parse_led_csv(text: str, *, default_scheme: str) -> list[tuple[int, dict[str, Any]]]:
+def parse_led_csv(
+    text: str, *, default_scheme: str, max_rows: int | None = None, venue_id: int | None = None
+) -> list[tuple[int, dict[str, Any]]]:
     """Parse CSV text into ``(line number, LED fields)`` pairs, fields in the API's shape.
 
     The fields use the JSON layout (nested ``beacon``, ``facing`` list) so one validator serves both.
+    ``max_rows``: the venue's LED limit; parsing stops with a 422 as soon as the CSV holds more.
 
     Raises
     ------
@@ -75,8 +87,6 @@ def parse_led_csv(text: str, *, default_scheme: str) -> list[tuple[int, dict[str
     try:
         for record in reader:
             line = reader.line_num
-            if len(leds) >= MAX_ROWS:
-                raise InvalidInput(f"the CSV holds more than {MAX_ROWS} LEDs")
             if None in record:  # more cells than header columns
                 errors.append({"line": line, "message": "more cells than header columns"})
                 continue
@@ -85,6 +95,8 @@ def parse_led_csv(text: str, *, default_scheme: str) -> list[tuple[int, dict[str
             led, line_errors = _parse_record(record, line, default_scheme)
             errors.extend(line_errors)
             if led is not None:
+                if max_rows is not None and len(leds) >= max_rows:  # stop reading at the venue's limit
+                    check_map_size(len(leds) + 1, max_rows, venue_id=venue_id, exact=False)
                 leds.append((line, led))
     except csv.Error as error:
         raise InvalidInput(f"unreadable CSV near line {reader.line_num}: {error}") from error
@@ -94,7 +106,10 @@ def parse_led_csv(text: str, *, default_scheme: str) -> list[tuple[int, dict[str
     return leds
 
 
-def _parse_record(record: dict[str, str | None], line: int, default_scheme: str):  # type: ignore[no-untyped-def]
+def _parse_record(
+    record: dict[str, str | None], line: int, default_scheme: str
+) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
+    """One CSV line as LED fields in the API's shape, or None and the line's errors."""
     errors: list[dict[str, Any]] = []
     values: dict[str, Any] = {}
     for column, raw in record.items():
@@ -120,14 +135,10 @@ def _parse_record(record: dict[str, str | None], line: int, default_scheme: str)
             errors.append({"line": line, "column": column, "message": f"{cell!r} is not {kind}"})
     if errors:
         return None, errors
-    led: dict[str, Any] = {k: v for k, v in values.items() if not k.startswith(("facing_", "beacon_"))}
+    led: dict[str, Any] = {k: v for k, v in values.items() if not k.startswith(NESTED_PREFIXES)}
     led["beacon"] = {"scheme": values.get("beacon_scheme", default_scheme), "value": values["beacon_value"]}
-    if any(k in values for k in ("facing_x", "facing_y", "facing_z")):
-        led["facing"] = [
-            values.get("facing_x", 0.0),
-            values.get("facing_y", 0.0),
-            values.get("facing_z", -1.0),
-        ]
+    if any(c in values for c in FACING_COLUMNS):  # a partly given facing keeps the model's defaults
+        led["facing"] = [values.get(c, led_column_default(c)) for c in FACING_COLUMNS]
     return led, []
 
 

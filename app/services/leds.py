@@ -1,8 +1,9 @@
 """LED-map use cases: one LED at a time, or the whole map replaced atomically.
 
 Every write checks the LED against its venue (inside the box, beacon unique, CDMA code unique,
-controller exists, controller channel unique) before anything is stored, and bumps the venue's
-map version through :func:`app.services.venues.claim_map_version`.
+controller exists, controller channel unique, the venue's LED limit) before anything is stored, and
+bumps the venue's map version through :func:`app.services.venues.claim_map_version`, which also
+evaluates the request's If-Match / If-None-Match.
 """
 
 from __future__ import annotations
@@ -10,15 +11,19 @@ from __future__ import annotations
 from collections.abc import Collection, Mapping, Sequence
 from typing import Any
 
-from sqlalchemy import delete, select
+from sqlalchemy import delete, func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from app.errors import Conflict, InvalidInput, NotFound
-from app.persistence.models import Controller, Led, Venue
+from app.errors import Conflict, InvalidInput
+from app.persistence.models import LED_FIELD_COLUMNS, Controller, Led, Venue, led_column_default
+from app.persistence.queries import get_or_404
 from app.services.venues import IfMatch, claim_map_version, get_venue, led_inside_venue
 
 LedFields = Mapping[str, Any]
+
+#: the setting that caps the LEDs of one venue, named in the errors that enforce it
+LED_LIMIT_SETTING = "VLP_MAX_LEDS_PER_VENUE"
 
 
 def get_led_map(session: Session, venue_id: int) -> tuple[Venue, list[Led]]:
@@ -28,18 +33,51 @@ def get_led_map(session: Session, venue_id: int) -> tuple[Venue, list[Led]]:
 
 
 def get_led(session: Session, venue_id: int, led_id: int) -> Led:
-    led = session.get(Led, led_id)
-    if led is None or led.venue_id != venue_id:
-        raise NotFound(f"LED {led_id} does not exist in venue {venue_id}", venue_id=venue_id, led_id=led_id)
-    return led
+    return get_or_404(session, Led, led_id, what="LED", venue_id=venue_id)
 
 
-def create_led(session: Session, venue_id: int, fields: LedFields, if_match: IfMatch = None) -> Led:
+def check_map_size(
+    count: int, max_leds: int | None, *, venue_id: int | None = None, exact: bool = True
+) -> None:
+    """Refuse (422) a whole map of ``count`` LEDs when a venue may hold at most ``max_leds``.
+
+    ``exact=False`` when ``count`` is only how far a reader got (a CSV stops being read at the limit).
+    """
+    if max_leds is None or count <= max_leds:
+        return
+    venue = "a venue" if venue_id is None else f"venue {venue_id}"
+    given = f" ({count} given)" if exact else ""
+    raise InvalidInput(
+        f"the LED map holds more than {max_leds} LEDs{given}, the most {venue} may hold "
+        f"(the {LED_LIMIT_SETTING} limit)",
+        max_leds_per_venue=max_leds,
+    )
+
+
+def create_led(
+    session: Session,
+    venue_id: int,
+    fields: LedFields,
+    conditions: IfMatch = None,
+    *,
+    max_leds: int | None = None,
+) -> Led:
+    """Add one LED; a venue already holding ``max_leds`` LEDs refuses it (409: its state conflicts)."""
     venue = get_venue(session, venue_id)
     row = _to_columns(venue, fields)
     others = list(session.scalars(select(Led).where(Led.venue_id == venue_id)))
     _check_map(session, venue, [row], existing=others)
-    claim_map_version(session, venue, if_match, required=False)
+    claim_map_version(session, venue, conditions, required=False)
+    if max_leds is not None:
+        # counted after the claim: concurrent writers are serialised on the venue, so the count is exact
+        count = session.scalar(select(func.count(Led.id)).where(Led.venue_id == venue_id)) or 0
+        if count >= max_leds:
+            session.rollback()
+            raise Conflict(
+                f"venue {venue_id} already holds {count} LEDs, the most a venue may hold "
+                f"(the {LED_LIMIT_SETTING} limit of {max_leds}); delete one first",
+                max_leds_per_venue=max_leds,
+            )
     led = Led(venue_id=venue_id, **row)
     session.add(led)
     _commit(session)
@@ -48,11 +86,11 @@ def create_led(session: Session, venue_id: int, fields: LedFields, if_match: IfM
 
 
 def update_led(
-    session: Session, venue_id: int, led_id: int, changes: LedFields, if_match: IfMatch = None
+    session: Session, venue_id: int, led_id: int, changes: LedFields, conditions: IfMatch = None
 ) -> Led:
     venue = get_venue(session, venue_id)
     led = get_led(session, venue_id, led_id)
-    merged = {column: getattr(led, column) for column in _COLUMNS}
+    merged = {column: getattr(led, column) for column in LED_FIELD_COLUMNS}
     merged.update(_to_columns(venue, changes, partial=True))
     if merged["lambertian_order"] is not None and merged["half_power_angle_deg"] is not None:
         # a PATCH that sets one of the two clears the other, so the LED keeps a single specification
@@ -66,31 +104,41 @@ def update_led(
         return led  # nothing changes: keep the map version (and everyone's ETag)
     others = list(session.scalars(select(Led).where(Led.venue_id == venue_id, Led.id != led_id)))
     _check_map(session, venue, [merged], existing=others, rewriting={led_id})
-    claim_map_version(session, venue, if_match, required=False)
+    claim_map_version(session, venue, conditions, required=False)
     for column, value in merged.items():
-        setattr(led, column, value)
+        setattr(led, column, value)  # only the columns whose value differs are written
     _commit(session)
     session.refresh(led)
     return led
 
 
-def delete_led(session: Session, venue_id: int, led_id: int, if_match: IfMatch = None) -> None:
+def delete_led(session: Session, venue_id: int, led_id: int, conditions: IfMatch = None) -> None:
     venue = get_venue(session, venue_id)
     led = get_led(session, venue_id, led_id)
-    claim_map_version(session, venue, if_match, required=False)
+    claim_map_version(session, venue, conditions, required=False)
     session.delete(led)
     session.commit()
 
 
 def replace_led_map(
-    session: Session, venue_id: int, leds: Sequence[LedFields], if_match: IfMatch
+    session: Session,
+    venue_id: int,
+    leds: Sequence[LedFields],
+    conditions: IfMatch,
+    *,
+    max_leds: int | None = None,
 ) -> tuple[Venue, list[Led]]:
-    """Replace all LEDs of a venue in one transaction; nothing changes if any LED is rejected."""
+    """Replace all LEDs of a venue in one transaction; nothing changes if any LED is rejected.
+
+    ``conditions`` must carry an If-Match (428 without one; ``"*"`` overwrites whatever is stored). A map longer than
+    ``max_leds`` is refused (422).
+    """
     venue = get_venue(session, venue_id)
+    check_map_size(len(leds), max_leds, venue_id=venue_id)
     rows = [_to_columns(venue, fields) for fields in leds]
     current_ids = set(session.scalars(select(Led.id).where(Led.venue_id == venue_id)))
     _check_map(session, venue, rows, existing=[], rewriting=current_ids)
-    claim_map_version(session, venue, if_match, required=True)
+    claim_map_version(session, venue, conditions, required=True)
     session.execute(delete(Led).where(Led.venue_id == venue_id))
     session.add_all([Led(venue_id=venue_id, **row) for row in rows])
     _commit(session)
@@ -99,15 +147,13 @@ def replace_led_map(
 
 # --- validation ------------------------------------------------------------------------------
 
-_COLUMNS = (
-    "label", "x_m", "y_m", "z_m", "diameter_m", "facing_x", "facing_y", "facing_z",
-    "beacon_scheme", "beacon_value", "tx_power_w", "lambertian_order", "half_power_angle_deg",
-    "calibrated_gain", "calibrated_order", "cdma_code_index", "controller_id", "channel",
-)  # fmt: skip
-
 
 def _to_columns(venue: Venue, fields: LedFields, *, partial: bool = False) -> dict[str, Any]:
-    """Flatten the API's LED fields (nested beacon, facing vector) into model columns."""
+    """Flatten the API's LED fields (nested beacon, facing vector) into model columns.
+
+    Unless ``partial``, every column of :data:`~app.persistence.models.LED_FIELD_COLUMNS` is present,
+    those not given at their model default.
+    """
     row: dict[str, Any] = {}
     for key, value in fields.items():
         if key == "beacon":
@@ -115,17 +161,13 @@ def _to_columns(venue: Venue, fields: LedFields, *, partial: bool = False) -> di
             row["beacon_value"] = value["value"]
         elif key == "facing":
             row["facing_x"], row["facing_y"], row["facing_z"] = (float(v) for v in value)
-        elif key in _COLUMNS:
+        elif key in LED_FIELD_COLUMNS:
             row[key] = value
         else:
             raise InvalidInput(f"unknown LED field {key!r}")
     if not partial:
-        row.setdefault("label", "")
-        row.setdefault("facing_x", 0.0)
-        row.setdefault("facing_y", 0.0)
-        row.setdefault("facing_z", -1.0)
-        for column in _COLUMNS:
-            row.setdefault(column, None)
+        for column in LED_FIELD_COLUMNS:
+            row.setdefault(column, led_column_default(column))
     return row
 
 
@@ -187,7 +229,7 @@ def _check_map(
         excluded = {led.id for led in existing} | set(rewriting)
         query = select(Led).where(Led.controller_id.in_({r["controller_id"] for r in channel_rows}))
         for led in session.scalars(query):
-            if led.id not in excluded and led.channel is not None:
+            if led.id not in excluded and led.controller_id is not None and led.channel is not None:
                 seen_channels.setdefault(
                     (led.controller_id, led.channel), f"LED {led.id} of venue {led.venue_id}"
                 )

@@ -24,6 +24,7 @@ from app.algorithms.navigation import (
 )
 from app.errors import InvalidInput, NotFound
 from app.persistence import models
+from app.persistence.queries import get_or_404
 from app.services.venues import IfMatch, claim_map_version, get_venue, led_inside_venue
 
 Planner = Literal["graph", "grid"]
@@ -44,7 +45,7 @@ class StoredGraph:
 def _graph_from_row(row: models.PathGraph) -> PathGraph:
     return PathGraph(
         nodes={node.key: (node.x_m, node.y_m) for node in row.nodes},
-        edges=[Edge(edge.from_key, edge.to_key, edge.one_way) for edge in row.edges],
+        edges=tuple(Edge(edge.from_key, edge.to_key, edge.one_way) for edge in row.edges),
     )
 
 
@@ -66,7 +67,7 @@ def put_path_graph(
     venue_id: int,
     nodes: Sequence[Mapping[str, Any]],
     edges: Sequence[Mapping[str, Any]],
-    if_match: IfMatch = None,
+    conditions: IfMatch = None,
     *,
     source: str = "uploaded",
 ) -> StoredGraph:
@@ -79,7 +80,9 @@ def put_path_graph(
     try:
         graph = PathGraph(
             nodes={str(n["key"]): (float(n["x_m"]), float(n["y_m"])) for n in nodes},
-            edges=[Edge(str(e["from_key"]), str(e["to_key"]), bool(e.get("one_way", False))) for e in edges],
+            edges=tuple(
+                Edge(str(e["from_key"]), str(e["to_key"]), bool(e.get("one_way", False))) for e in edges
+            ),
         )
     except ValueError as error:
         raise InvalidInput(f"bad path graph: {error}") from error
@@ -89,7 +92,7 @@ def put_path_graph(
             f"{len(report.errors)} problem(s) in the path graph: " + "; ".join(report.errors[:5]),
             errors=[{"message": m} for m in report.errors],
         )
-    claim_map_version(session, venue, if_match, required=False)
+    claim_map_version(session, venue, conditions, required=False)
     old = session.scalar(select(models.PathGraph).where(models.PathGraph.venue_id == venue_id))
     if old is not None:
         session.delete(old)
@@ -105,14 +108,14 @@ def put_path_graph(
                        (row.id, row.created_at.isoformat()))  # fmt: skip
 
 
-def generate_from_led_grid(session: Session, venue_id: int, if_match: IfMatch = None) -> StoredGraph:
+def generate_from_led_grid(session: Session, venue_id: int, conditions: IfMatch = None) -> StoredGraph:
     """Paper A's safe paths: the grid lines through the venue's LEDs, between the outer ones."""
     venue = get_venue(session, venue_id)
     xs, ys = _led_grid_lines(venue)
     graph = grid_graph(xs, ys)
     nodes = [{"key": k, "x_m": x, "y_m": y} for k, (x, y) in graph.nodes.items()]
     edges = [{"from_key": e.from_key, "to_key": e.to_key, "one_way": e.one_way} for e in graph.edges]
-    return put_path_graph(session, venue_id, nodes, edges, if_match, source="led_grid")
+    return put_path_graph(session, venue_id, nodes, edges, conditions, source="led_grid")
 
 
 def _led_grid_lines(venue: models.Venue) -> tuple[list[float], list[float]]:
@@ -177,7 +180,7 @@ def plan_route(
         )
     target_xy, resolved = _resolve_target(session, venue, target)
     if planner == "grid":
-        if target.node is not None and target_xy is None:
+        if target_xy is None:
             raise InvalidInput("the grid planner routes to LEDs or points, not to node keys")
         xs, ys = _led_grid_lines(venue)
         route = plan_grid(
@@ -198,16 +201,14 @@ def _resolve_target(
     session: Session, venue: models.Venue, target: RouteTarget
 ) -> tuple[tuple[float, float] | None, dict[str, Any]]:
     if target.led_id is not None:
-        led = session.get(models.Led, target.led_id)
-        if led is None or led.venue_id != venue.id:
-            raise NotFound(f"LED {target.led_id} does not exist in venue {venue.id}")
+        led = get_or_404(session, models.Led, target.led_id, what="LED", venue_id=venue.id)
         return (led.x_m, led.y_m), {"kind": "led", "led_id": led.id, "x_m": led.x_m, "y_m": led.y_m}
     if target.beacon is not None:
         scheme, value = target.beacon
-        led = next((l for l in venue.leds if (l.beacon_scheme, l.beacon_value) == (scheme, value)), None)
-        if led is None:
+        found = next((l for l in venue.leds if (l.beacon_scheme, l.beacon_value) == (scheme, value)), None)
+        if found is None:
             raise NotFound(f"no LED with beacon {scheme} {value} in venue {venue.id}")
-        return (led.x_m, led.y_m), {"kind": "led", "led_id": led.id, "x_m": led.x_m, "y_m": led.y_m}
+        return (found.x_m, found.y_m), {"kind": "led", "led_id": found.id, "x_m": found.x_m, "y_m": found.y_m}
     if target.node is not None:
         return None, {"kind": "node", "node": target.node}
     assert target.point is not None

@@ -14,7 +14,6 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from typing import Any
 
 import numpy as np
 from sqlalchemy.orm import Session
@@ -63,8 +62,36 @@ def locate_from_pd(session: Session, venue_id: int, params: PdFixParams) -> Fix:
 
 @dataclass(frozen=True)
 class SurveyPoint:
+    """Powers measured at one known venue-frame position (m)."""
+
     position_m: tuple[float, float, float]
     readings: Sequence[PowerReading]
+
+
+@dataclass(frozen=True)
+class LedCalibration:
+    """One LED's fit: gain K (power unit·m²), Lambertian order m, residuals; or why it was not calibrated."""
+
+    led_id: int
+    calibrated: bool
+    reason: str | None
+    gain_k: float | None
+    order_m: float | None
+    rms_residual: float | None
+    relative_rms: float | None
+    points_used: int
+
+
+@dataclass(frozen=True)
+class CalibrationOutcome:
+    """The survey fit of a venue: success only when every LED fitted; ``stored`` when it was written."""
+
+    venue_id: int
+    map_version: int
+    success: bool
+    reason: str | None
+    stored: bool
+    leds: tuple[LedCalibration, ...]
 
 
 def calibrate_venue(
@@ -75,7 +102,7 @@ def calibrate_venue(
     fov_deg: float = 90.0,
     apply: bool = True,
     if_match: IfMatch = None,
-) -> dict[str, Any]:
+) -> CalibrationOutcome:
     """Fit K and m per LED from survey points; store them in the LED map when ``apply`` and all fit."""
     venue, leds = get_led_map(session, venue_id)
     if len(survey) < 3:
@@ -98,7 +125,7 @@ def calibrate_venue(
         for l in leds
     ]
     result = calibrate_leds(positions, powers, emitters, fov_deg=fov_deg)
-    per_led = []
+    per_led: list[LedCalibration] = []
     led_reasons = {i: reason for i, reason in result.led_reasons.items()}
     for i in range(len(leds)):
         order = float(result.order_m[i])
@@ -107,12 +134,14 @@ def calibrate_venue(
     all_ok = result.success and not led_reasons
     for i, led in enumerate(leds):
         ok = i not in led_reasons and math.isfinite(result.gain_k[i])
-        per_led.append({
-            "led_id": led.id, "calibrated": ok, "reason": led_reasons.get(i),
-            "gain_k": float(result.gain_k[i]) if ok else None, "order_m": float(result.order_m[i]) if ok else None,
-            "rms_residual": float(result.rms_residual[i]) if ok else None,
-            "relative_rms": float(result.relative_rms[i]) if ok else None, "points_used": int(result.points_used[i]),
-        })  # fmt: skip
+        per_led.append(
+            LedCalibration(
+                led_id=led.id, calibrated=ok, reason=led_reasons.get(i),
+                gain_k=float(result.gain_k[i]) if ok else None, order_m=float(result.order_m[i]) if ok else None,
+                rms_residual=float(result.rms_residual[i]) if ok else None,
+                relative_rms=float(result.relative_rms[i]) if ok else None, points_used=int(result.points_used[i]),
+            )
+        )  # fmt: skip
     stored = False
     if apply and all_ok:
         claim_map_version(session, venue, if_match, required=False)
@@ -126,5 +155,7 @@ def calibrate_venue(
         reason = (
             "; ".join(f"LED {leds[i].id}: {why}" for i, why in sorted(led_reasons.items())) or result.reason
         )
-    return {"venue_id": venue_id, "map_version": venue.map_version, "success": all_ok,
-            "reason": reason, "stored": stored, "leds": per_led}  # fmt: skip
+    return CalibrationOutcome(
+        venue_id=venue_id, map_version=venue.map_version, success=all_ok, reason=reason, stored=stored,
+        leds=tuple(per_led),
+    )  # fmt: skip

@@ -43,3 +43,32 @@ def test_errors_name_every_bad_line() -> None:
 def test_blank_lines_and_bom_are_tolerated() -> None:
     text = "\ufeffx_m,y_m,z_m,diameter_m,beacon_value\n\n1,1,1,0.1,1\n"
     assert len(parse_led_csv(text, default_scheme="manchester")) == 1
+
+
+def test_columns_types_and_required_come_from_the_led_model() -> None:
+    from app.persistence.models import LED_FIELD_COLUMNS
+    from app.services import led_csv
+
+    assert led_csv.COLUMNS == LED_FIELD_COLUMNS
+    assert set(led_csv.FLOAT_COLUMNS) | set(led_csv.INT_COLUMNS) | set(led_csv.TEXT_COLUMNS) == set(
+        LED_FIELD_COLUMNS
+    )
+    assert led_csv.INT_COLUMNS == ("beacon_value", "cdma_code_index", "controller_id", "channel")
+    assert led_csv.REQUIRED == ("x_m", "y_m", "z_m", "diameter_m", "beacon_value")
+    header = leds_to_csv([]).strip()
+    assert header == ",".join(LED_FIELD_COLUMNS)
+
+
+def test_a_partly_given_facing_keeps_the_model_defaults() -> None:
+    text = "x_m,y_m,z_m,diameter_m,beacon_value,facing_x\n1,1,1,0.1,1,0.5\n"
+    [(_, fields)] = parse_led_csv(text, default_scheme="manchester")
+    assert fields["facing"] == [0.5, 0.0, -1.0]
+
+
+def test_reading_stops_at_the_row_limit() -> None:
+    rows = "".join(f"1,1,1,0.1,{i}\n" for i in range(4))
+    text = "x_m,y_m,z_m,diameter_m,beacon_value\n" + rows
+    assert len(parse_led_csv(text, default_scheme="manchester", max_rows=4)) == 4
+    with pytest.raises(InvalidInput, match="more than 3 LEDs, the most venue 7 may hold") as caught:
+        parse_led_csv(text, default_scheme="manchester", max_rows=3, venue_id=7)
+    assert caught.value.extra["max_leds_per_venue"] == 3

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from fastapi import APIRouter, Response, status
 
-from fastapi import APIRouter, Query, Response, status
-
-from app.api.deps import AdminKey, DbId, SessionDep, ViewerKey
+from app.api.deps import AdminKey, DbId, PageQueryDep, SessionDep, ViewerKey
 from app.api.schemas.cameras import (
     CameraProfileCreate,
     CameraProfileRead,
@@ -21,17 +19,11 @@ from app.services import cameras as camera_service
 profiles = APIRouter(prefix="/camera-profiles", tags=["camera profiles"])
 rigs = APIRouter(prefix="/stereo-rigs", tags=["stereo rigs"])
 
-Limit = Annotated[int, Query(ge=1, le=500)]
-Offset = Annotated[int, Query(ge=0, le=2**62)]
-
 
 @profiles.get("", response_model=Page[CameraProfileRead], summary="List camera profiles")
-def list_profiles(
-    session: SessionDep, _key: ViewerKey, limit: Limit = 100, offset: Offset = 0
-) -> Page[CameraProfileRead]:
-    rows, total = camera_service.list_camera_profiles(session, limit=limit, offset=offset)
-    return Page[CameraProfileRead](
-        items=[CameraProfileRead.model_validate(r) for r in rows], total=total, limit=limit, offset=offset
+def list_profiles(session: SessionDep, _key: ViewerKey, page: PageQueryDep) -> Page[CameraProfileRead]:
+    return Page[CameraProfileRead].of(
+        camera_service.list_camera_profiles(session, limit=page.limit, offset=page.offset)
     )
 
 
@@ -62,12 +54,9 @@ def delete_profile(profile_id: DbId, session: SessionDep, _key: AdminKey) -> Res
 
 
 @rigs.get("", response_model=Page[StereoRigRead], summary="List stereo rigs")
-def list_rigs(
-    session: SessionDep, _key: ViewerKey, limit: Limit = 100, offset: Offset = 0
-) -> Page[StereoRigRead]:
-    rows, total = camera_service.list_stereo_rigs(session, limit=limit, offset=offset)
-    return Page[StereoRigRead](
-        items=[StereoRigRead.model_validate(r) for r in rows], total=total, limit=limit, offset=offset
+def list_rigs(session: SessionDep, _key: ViewerKey, page: PageQueryDep) -> Page[StereoRigRead]:
+    return Page[StereoRigRead].of(
+        camera_service.list_stereo_rigs(session, limit=page.limit, offset=page.offset)
     )
 
 

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from fastapi import APIRouter, Response, status
 
-from fastapi import APIRouter, Query, Response, status
-
-from app.api.deps import AdminKey, DbId, SessionDep
+from app.api.deps import AdminKey, DbId, PageQueryDep, SessionDep
 from app.api.schemas.common import Page
 from app.api.schemas.controllers import ControllerCreate, ControllerRead, ControllerUpdate
 from app.services import controllers as controller_service
@@ -15,15 +13,9 @@ router = APIRouter(prefix="/controllers", tags=["controllers"])
 
 
 @router.get("", response_model=Page[ControllerRead], summary="List controllers (admin)")
-def list_controllers(
-    session: SessionDep,
-    _key: AdminKey,
-    limit: Annotated[int, Query(ge=1, le=500)] = 100,
-    offset: Annotated[int, Query(ge=0, le=2**62)] = 0,
-) -> Page[ControllerRead]:
-    rows, total = controller_service.list_controllers(session, limit=limit, offset=offset)
-    return Page[ControllerRead](
-        items=[ControllerRead.model_validate(r) for r in rows], total=total, limit=limit, offset=offset
+def list_controllers(session: SessionDep, _key: AdminKey, page: PageQueryDep) -> Page[ControllerRead]:
+    return Page[ControllerRead].of(
+        controller_service.list_controllers(session, limit=page.limit, offset=page.offset)
     )
 
 

@@ -3,19 +3,22 @@
 from __future__ import annotations
 
 import json
+from functools import partial
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Header, Query, Request, Response, status
+from fastapi import APIRouter, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from pydantic import TypeAdapter, ValidationError
+from sqlalchemy.orm import Session
 
-from app.api.deps import AdminKey, DbId, IfMatchDep, SessionDep, ViewerKey, map_etag
+from app.api.deps import AdminKey, DbId, PreconditionsDep, SessionDep, SettingsDep, ViewerKey, map_etag
 from app.api.schemas.leds import LedCreate, LedMapPut, LedMapRead, LedRead, LedUpdate
-from app.api.schemas.pd_fixes import CalibrationRequest
+from app.api.schemas.pd_fixes import CalibrationRead, CalibrationRequest
 from app.errors import InvalidInput, UnsupportedMediaType
 from app.services import leds as led_service
 from app.services.led_csv import leds_to_csv, parse_led_csv
+from app.services.venues import get_venue, precondition_failed
 
 router = APIRouter(prefix="/venues/{venue_id}/leds", tags=["leds"])
 
@@ -33,6 +36,12 @@ _LED_MAP_BODY = {
 }
 
 
+#: the LED map's conditional routes: a stale If-Match or a matching If-None-Match (never without either)
+_PRECONDITION_FAILED: dict[int | str, dict[str, Any]] = {
+    412: {"description": "If-Match or If-None-Match failed: the map is not (or is) at that version"}
+}
+
+
 def _map_read(venue_id: int, map_version: int, leds: list[Any]) -> LedMapRead:
     return LedMapRead(
         venue_id=venue_id, map_version=map_version, leds=[LedRead.model_validate(led) for led in leds]
@@ -43,19 +52,24 @@ def _map_read(venue_id: int, map_version: int, leds: list[Any]) -> LedMapRead:
     "",
     response_model=LedMapRead,
     summary="Read (export) the LED map",
-    responses={200: {"content": {"text/csv": {}}}, 304: {"description": "Not modified (If-None-Match)"}},
+    responses={
+        200: {"content": {"text/csv": {}}},
+        304: {"description": "Not modified (If-None-Match)"},
+        **_PRECONDITION_FAILED,
+    },
 )
 def get_led_map(
     venue_id: DbId,
     session: SessionDep,
     _key: ViewerKey,
+    conditions: PreconditionsDep,
     format: Annotated[Literal["json", "csv"], Query(description="Export format.")] = "json",
-    if_none_match: Annotated[str | None, Header()] = None,
 ) -> Response:
     venue, leds = led_service.get_led_map(session, venue_id)
     etag = map_etag(venue.map_version)
-    tags = [] if if_none_match is None else [t.strip().removeprefix("W/") for t in if_none_match.split(",")]
-    if "*" in tags or etag in tags:  # If-None-Match compares weakly; "*" matches any current map
+    if conditions.if_match_fails(venue.map_version):  # RFC 9110 §13.2.2: If-Match first, for any method
+        raise precondition_failed(venue_id, venue.map_version, conditions)
+    if conditions.if_none_match_fails(venue.map_version):  # "*" or the current ETag (weakly compared)
         return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers={"ETag": etag})
     if format == "csv":
         return Response(
@@ -75,25 +89,35 @@ def get_led_map(
     response_model=LedMapRead,
     summary="Replace (import) the whole LED map atomically — JSON or CSV; needs If-Match",
     openapi_extra=_LED_MAP_BODY,
-    responses={412: {"description": "Stale If-Match"}, 428: {"description": "If-Match missing"}},
+    responses={**_PRECONDITION_FAILED, 428: {"description": "If-Match missing"}},
 )
 async def replace_led_map(
     venue_id: DbId,
     request: Request,
     response: Response,
     session: SessionDep,
+    settings: SettingsDep,
     _key: AdminKey,
-    if_match: IfMatchDep,
+    conditions: PreconditionsDep,
 ) -> LedMapRead:
     raw = await request.body()
     content_type = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
-    leds = await run_in_threadpool(_parse_led_map_body, raw, content_type, session, venue_id)
-    venue, stored = await run_in_threadpool(led_service.replace_led_map, session, venue_id, leds, if_match)
+    max_leds = settings.max_leds_per_venue
+    leds = await run_in_threadpool(_parse_led_map_body, raw, content_type, session, venue_id, max_leds)
+    venue, stored = await run_in_threadpool(
+        partial(led_service.replace_led_map, max_leds=max_leds), session, venue_id, leds, conditions
+    )
     response.headers["ETag"] = map_etag(venue.map_version)
     return _map_read(venue_id, venue.map_version, stored)
 
 
-def _parse_led_map_body(raw: bytes, content_type: str, session: Any, venue_id: DbId) -> list[dict[str, Any]]:
+def _parse_led_map_body(
+    raw: bytes, content_type: str, session: Session, venue_id: int, max_leds: int
+) -> list[dict[str, Any]]:
+    """The LEDs of a whole-map body, JSON or CSV, validated by :class:`LedCreate` (422 naming each error).
+
+    A map longer than ``max_leds`` is refused before its LEDs are validated one by one.
+    """
     if content_type in ("application/json", "application/merge-patch+json") or content_type.endswith("+json"):
         try:
             data = json.loads(raw)
@@ -101,6 +125,8 @@ def _parse_led_map_body(raw: bytes, content_type: str, session: Any, venue_id: D
             raise InvalidInput(f"the body is not valid JSON: {error}") from error
         if isinstance(data, list):  # a bare list of LEDs is accepted too
             data = {"leds": data}
+        if isinstance(data, dict) and isinstance(data.get("leds"), list):
+            led_service.check_map_size(len(data["leds"]), max_leds, venue_id=venue_id)
         try:
             parsed = LedMapPut.model_validate(data)
         except ValidationError as error:
@@ -113,10 +139,8 @@ def _parse_led_map_body(raw: bytes, content_type: str, session: Any, venue_id: D
             text = raw.decode("utf-8")
         except UnicodeDecodeError as error:
             raise InvalidInput(f"the CSV is not UTF-8 text (byte {error.start})") from error
-        from app.services.venues import get_venue
-
         default_scheme = get_venue(session, venue_id).default_beacon_scheme
-        rows = parse_led_csv(text, default_scheme=default_scheme)
+        rows = parse_led_csv(text, default_scheme=default_scheme, max_rows=max_leds, venue_id=venue_id)
         adapter = TypeAdapter(LedCreate)
         leds, errors = [], []
         for line, fields in rows:
@@ -134,23 +158,32 @@ def _parse_led_map_body(raw: bytes, content_type: str, session: Any, venue_id: D
 
 
 @router.post(
-    "", response_model=LedRead, status_code=status.HTTP_201_CREATED, summary="Add one LED (If-Match optional)"
+    "",
+    response_model=LedRead,
+    status_code=status.HTTP_201_CREATED,
+    summary="Add one LED (If-Match optional)",
+    responses=_PRECONDITION_FAILED,
 )
 def create_led(
     venue_id: DbId,
     body: LedCreate,
     response: Response,
     session: SessionDep,
+    settings: SettingsDep,
     _key: AdminKey,
-    if_match: IfMatchDep,
+    conditions: PreconditionsDep,
 ) -> LedRead:
-    led = led_service.create_led(session, venue_id, body.model_dump(), if_match)
+    led = led_service.create_led(
+        session, venue_id, body.model_dump(), conditions, max_leds=settings.max_leds_per_venue
+    )
     response.headers["ETag"] = map_etag(led.venue.map_version)
     return LedRead.model_validate(led)
 
 
 @router.post(
     "/calibrate",
+    response_model=CalibrationRead,
+    responses=_PRECONDITION_FAILED,
     summary="Fit each LED's photodiode gain K and order m from a survey at known positions",
     description="Stores the fit (bumping the map version) when `apply` and every LED could be fitted.",
 )
@@ -159,9 +192,9 @@ def calibrate_leds(
     body: CalibrationRequest,
     session: SessionDep,
     _key: AdminKey,
-    if_match: IfMatchDep,
+    conditions: PreconditionsDep,
     response: Response,
-) -> dict[str, Any]:
+) -> CalibrationRead:
     from app.services import pd_fixes
 
     survey = [
@@ -172,10 +205,10 @@ def calibrate_leds(
         for p in body.survey
     ]
     result = pd_fixes.calibrate_venue(
-        session, venue_id, survey, fov_deg=body.fov_deg, apply=body.apply, if_match=if_match
+        session, venue_id, survey, fov_deg=body.fov_deg, apply=body.apply, if_match=conditions
     )
-    response.headers["ETag"] = map_etag(result["map_version"])
-    return result
+    response.headers["ETag"] = map_etag(result.map_version)
+    return CalibrationRead.model_validate(result)
 
 
 @router.get("/{led_id}", response_model=LedRead, summary="Read one LED")
@@ -183,7 +216,12 @@ def get_led(venue_id: DbId, led_id: DbId, session: SessionDep, _key: ViewerKey) 
     return LedRead.model_validate(led_service.get_led(session, venue_id, led_id))
 
 
-@router.patch("/{led_id}", response_model=LedRead, summary="Change one LED (If-Match optional)")
+@router.patch(
+    "/{led_id}",
+    response_model=LedRead,
+    summary="Change one LED (If-Match optional)",
+    responses=_PRECONDITION_FAILED,
+)
 def update_led(
     venue_id: DbId,
     led_id: DbId,
@@ -191,18 +229,22 @@ def update_led(
     response: Response,
     session: SessionDep,
     _key: AdminKey,
-    if_match: IfMatchDep,
+    conditions: PreconditionsDep,
 ) -> LedRead:
-    led = led_service.update_led(session, venue_id, led_id, body.model_dump(exclude_unset=True), if_match)
+    changes = body.model_dump(exclude_unset=True)
+    led = led_service.update_led(session, venue_id, led_id, changes, conditions)
     response.headers["ETag"] = map_etag(led.venue.map_version)
     return LedRead.model_validate(led)
 
 
 @router.delete(
-    "/{led_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Remove one LED (If-Match optional)"
+    "/{led_id}",
+    status_code=status.HTTP_204_NO_CONTENT,
+    summary="Remove one LED (If-Match optional)",
+    responses=_PRECONDITION_FAILED,
 )
 def delete_led(
-    venue_id: DbId, led_id: DbId, session: SessionDep, _key: AdminKey, if_match: IfMatchDep
+    venue_id: DbId, led_id: DbId, session: SessionDep, _key: AdminKey, conditions: PreconditionsDep
 ) -> Response:
-    led_service.delete_led(session, venue_id, led_id, if_match)
+    led_service.delete_led(session, venue_id, led_id, conditions)
     return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -4,9 +4,17 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response
 
-from app.api.deps import AdminKey, DbId, IfMatchDep, SessionDep, ViewerKey, map_etag
+from app.api.deps import AdminKey, DbId, PreconditionsDep, SessionDep, ViewerKey, map_etag
 from app.api.schemas.leds import beacon_key
-from app.api.schemas.navigation import PathGraphPut, PathGraphRead, RouteRead, RouteRequest, RouteStep
+from app.api.schemas.navigation import (
+    PathEdgeIn,
+    PathGraphPut,
+    PathGraphRead,
+    PathNodeIn,
+    RouteRead,
+    RouteRequest,
+    RouteStep,
+)
 from app.services import navigation
 
 router = APIRouter(prefix="/venues/{venue_id}", tags=["navigation"])
@@ -17,10 +25,10 @@ def _graph_read(stored: navigation.StoredGraph) -> PathGraphRead:
         venue_id=stored.venue_id,
         map_version=stored.map_version,
         source=stored.source,
-        nodes=[{"key": k, "x_m": x, "y_m": y} for k, (x, y) in stored.graph.nodes.items()],  # type: ignore[misc]
+        nodes=[PathNodeIn(key=k, x_m=x, y_m=y) for k, (x, y) in stored.graph.nodes.items()],
         edges=[
-            {"from_key": e.from_key, "to_key": e.to_key, "one_way": e.one_way} for e in stored.graph.edges
-        ],  # type: ignore[misc]
+            PathEdgeIn(from_key=e.from_key, to_key=e.to_key, one_way=e.one_way) for e in stored.graph.edges
+        ],
         warnings=stored.warnings,
         components=stored.components,
     )
@@ -41,7 +49,7 @@ def put_paths(
     body: PathGraphPut,
     session: SessionDep,
     _key: AdminKey,
-    if_match: IfMatchDep,
+    conditions: PreconditionsDep,
     response: Response,
 ) -> PathGraphRead:
     stored = navigation.put_path_graph(
@@ -49,7 +57,7 @@ def put_paths(
         venue_id,
         [n.model_dump() for n in body.nodes],
         [e.model_dump() for e in body.edges],
-        if_match,
+        conditions,
     )
     response.headers["ETag"] = map_etag(stored.map_version)
     return _graph_read(stored)
@@ -61,9 +69,9 @@ def put_paths(
     summary="Build the path graph from the LED grid (Paper A's safe paths)",
 )
 def generate_paths(
-    venue_id: DbId, session: SessionDep, _key: AdminKey, if_match: IfMatchDep, response: Response
+    venue_id: DbId, session: SessionDep, _key: AdminKey, conditions: PreconditionsDep, response: Response
 ) -> PathGraphRead:
-    stored = navigation.generate_from_led_grid(session, venue_id, if_match)
+    stored = navigation.generate_from_led_grid(session, venue_id, conditions)
     response.headers["ETag"] = map_etag(stored.map_version)
     return _graph_read(stored)
 

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from fastapi import APIRouter, status
 
-from fastapi import APIRouter, Query, status
-
-from app.api.deps import AdminKey, DbId, SessionDep, ViewerKey
+from app.api.deps import AdminKey, DbId, PageQueryDep, SessionDep, ViewerKey
 from app.api.schemas.common import Page
 from app.api.schemas.venues import VenueCreate, VenueRead, VenueUpdate
 from app.services import venues as venue_service
@@ -15,16 +13,8 @@ router = APIRouter(prefix="/venues", tags=["venues"])
 
 
 @router.get("", response_model=Page[VenueRead], summary="List venues")
-def list_venues(
-    session: SessionDep,
-    _key: ViewerKey,
-    limit: Annotated[int, Query(ge=1, le=500)] = 100,
-    offset: Annotated[int, Query(ge=0, le=2**62)] = 0,
-) -> Page[VenueRead]:
-    rows, total = venue_service.list_venues(session, limit=limit, offset=offset)
-    return Page[VenueRead](
-        items=[VenueRead.model_validate(v) for v in rows], total=total, limit=limit, offset=offset
-    )
+def list_venues(session: SessionDep, _key: ViewerKey, page: PageQueryDep) -> Page[VenueRead]:
+    return Page[VenueRead].of(venue_service.list_venues(session, limit=page.limit, offset=page.offset))
 
 
 @router.post("", response_model=VenueRead, status_code=status.HTTP_201_CREATED, summary="Create a venue")

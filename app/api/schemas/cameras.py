@@ -1,13 +1,13 @@
-"""Camera-profile and stereo-rig schemas."""
+"""Camera-profile and stereo-rig schemas (one type per field, shared by create and update)."""
 
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import AfterValidator, Field, model_validator
 
-from app.api.schemas.common import InputModel, ReadModel, RotationMatrix, UpdateModel
+from app.api.schemas.common import InputModel, ReadModel, RecordId, RecordName, RotationMatrix, UpdateModel
 
 #: A phone's rear camera: camera x = device x, camera y = -device y, camera z = -device z
 #: (Android device axes: x right, y to the top edge, z out of the screen).
@@ -21,32 +21,55 @@ def check_distortion(coefficients: list[float]) -> list[float]:
     return coefficients
 
 
+def _check_baseline(translation: list[float]) -> list[float]:
+    if sum(v * v for v in translation) ** 0.5 < 1e-3:
+        raise ValueError("the stereo baseline must be at least 1 mm")
+    return translation
+
+
+# --- one type per field, shared by the create and update schemas ----------------------------------------
+
+ImageSide = Annotated[int, Field(ge=8, le=20_000)]
+FocalLength = Annotated[float, Field(gt=0, le=1e6)]
+PrincipalPoint = float
+Distortion = Annotated[
+    list[float], Field(description="OpenCV order k1 k2 p1 p2 [k3 …]."), AfterValidator(check_distortion)
+]
+RowTime = Annotated[float, Field(gt=0, le=1000, description="Rolling-shutter time between rows (µs).")]
+Exposure = Annotated[float, Field(gt=0, le=1e6)]
+ReadoutAxis = Annotated[
+    Literal["rows", "columns"],
+    Field(description="'rows': the shutter reads image rows (v) in turn; 'columns' for sideways sensors."),
+]
+DeviceRotation = Annotated[
+    RotationMatrix,
+    Field(
+        description="Rotation taking camera-frame vectors into the device (IMU) frame. Default: rear camera."
+    ),
+]
+Mirrored = Annotated[bool, Field(description="Images are mirrored left-right (typical of front cameras).")]
+Baseline = Annotated[
+    list[float],
+    Field(min_length=3, max_length=3, description="Translation left→right camera (m), OpenCV stereo T."),
+    AfterValidator(_check_baseline),
+]
+
+
 class CameraFields(InputModel):
     """Intrinsics and rolling-shutter timing of a camera: a stored profile, or one sent inline with a frame."""
 
-    width_px: int = Field(ge=8, le=20_000)
-    height_px: int = Field(ge=8, le=20_000)
-    fx_px: float = Field(gt=0, le=1e6)
-    fy_px: float = Field(gt=0, le=1e6)
-    cx_px: float
-    cy_px: float
-    distortion: list[float] = Field(default_factory=list, description="OpenCV order k1 k2 p1 p2 [k3 …].")
-    row_time_us: float = Field(gt=0, le=1000, description="Rolling-shutter time between rows (µs).")
-    exposure_us: float | None = Field(None, gt=0, le=1e6)
-    readout_axis: Literal["rows", "columns"] = Field(
-        "rows",
-        description="'rows': the shutter reads image rows (v) in turn; 'columns' for sideways sensors.",
-    )
-    R_device_cam: RotationMatrix = Field(
-        default_factory=lambda: [row[:] for row in REAR_CAMERA_R_DEVICE_CAM],
-        description="Rotation taking camera-frame vectors into the device (IMU) frame. Default: rear camera.",
-    )
-    mirrored: bool = Field(False, description="Images are mirrored left-right (typical of front cameras).")
-
-    @field_validator("distortion")
-    @classmethod
-    def _distortion_ok(cls, value: list[float]) -> list[float]:
-        return check_distortion(value)
+    width_px: ImageSide
+    height_px: ImageSide
+    fx_px: FocalLength
+    fy_px: FocalLength
+    cx_px: PrincipalPoint
+    cy_px: PrincipalPoint
+    distortion: Distortion = Field(default_factory=list)
+    row_time_us: RowTime
+    exposure_us: Exposure | None = None
+    readout_axis: ReadoutAxis = "rows"
+    R_device_cam: DeviceRotation = Field(default_factory=lambda: [row[:] for row in REAR_CAMERA_R_DEVICE_CAM])
+    mirrored: Mirrored = False
 
     @model_validator(mode="after")
     def _principal_point_inside(self) -> CameraFields:
@@ -56,30 +79,27 @@ class CameraFields(InputModel):
 
 
 class CameraProfileCreate(CameraFields):
-    name: str = Field(min_length=1, max_length=200)
+    name: RecordName
 
 
 class CameraProfileUpdate(UpdateModel):
+    """Partial update; the principal point is checked against the merged profile by the service."""
+
     NULLABLE = frozenset({"exposure_us"})
 
-    name: str | None = Field(None, min_length=1, max_length=200)
-    width_px: int | None = Field(None, ge=8, le=20_000)
-    height_px: int | None = Field(None, ge=8, le=20_000)
-    fx_px: float | None = Field(None, gt=0, le=1e6)
-    fy_px: float | None = Field(None, gt=0, le=1e6)
-    cx_px: float | None = None
-    cy_px: float | None = None
-    distortion: list[float] | None = None
-    row_time_us: float | None = Field(None, gt=0, le=1000)
-    exposure_us: float | None = Field(None, gt=0, le=1e6)
-    readout_axis: Literal["rows", "columns"] | None = None
-    R_device_cam: RotationMatrix | None = None
-    mirrored: bool | None = None
-
-    @field_validator("distortion")
-    @classmethod
-    def _distortion_ok(cls, value: list[float] | None) -> list[float] | None:
-        return None if value is None else check_distortion(value)
+    name: RecordName | None = None
+    width_px: ImageSide | None = None
+    height_px: ImageSide | None = None
+    fx_px: FocalLength | None = None
+    fy_px: FocalLength | None = None
+    cx_px: PrincipalPoint | None = None
+    cy_px: PrincipalPoint | None = None
+    distortion: Distortion | None = None
+    row_time_us: RowTime | None = None
+    exposure_us: Exposure | None = None
+    readout_axis: ReadoutAxis | None = None
+    R_device_cam: DeviceRotation | None = None
+    mirrored: Mirrored | None = None
 
 
 class CameraProfileRead(ReadModel):
@@ -102,37 +122,21 @@ class CameraProfileRead(ReadModel):
 
 
 class StereoRigCreate(InputModel):
-    name: str = Field(min_length=1, max_length=200)
-    left_camera_id: int = Field(ge=1, le=2**63 - 1)
-    right_camera_id: int = Field(ge=1, le=2**63 - 1)
+    name: RecordName
+    left_camera_id: RecordId
+    right_camera_id: RecordId
     R_right_left: RotationMatrix = Field(default_factory=lambda: [row[:] for row in IDENTITY])
-    t_right_left_m: list[float] = Field(
-        min_length=3, max_length=3, description="Translation left→right camera (m), OpenCV stereo T."
-    )
+    t_right_left_m: Baseline
     R_imu_rig: RotationMatrix = Field(default_factory=lambda: [row[:] for row in IDENTITY])
-
-    @field_validator("t_right_left_m")
-    @classmethod
-    def _non_zero_baseline(cls, value: list[float]) -> list[float]:
-        if sum(v * v for v in value) ** 0.5 < 1e-3:
-            raise ValueError("the stereo baseline must be at least 1 mm")
-        return value
 
 
 class StereoRigUpdate(UpdateModel):
-    name: str | None = Field(None, min_length=1, max_length=200)
-    left_camera_id: int | None = Field(None, ge=1, le=2**63 - 1)
-    right_camera_id: int | None = Field(None, ge=1, le=2**63 - 1)
+    name: RecordName | None = None
+    left_camera_id: RecordId | None = None
+    right_camera_id: RecordId | None = None
     R_right_left: RotationMatrix | None = None
-    t_right_left_m: list[float] | None = Field(None, min_length=3, max_length=3)
+    t_right_left_m: Baseline | None = None
     R_imu_rig: RotationMatrix | None = None
-
-    @field_validator("t_right_left_m")
-    @classmethod
-    def _non_zero_baseline(cls, value: list[float] | None) -> list[float] | None:
-        if value is not None and sum(v * v for v in value) ** 0.5 < 1e-3:
-            raise ValueError("the stereo baseline must be at least 1 mm")
-        return value
 
 
 class StereoRigRead(ReadModel):

@@ -3,11 +3,23 @@
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, ClassVar, Generic, TypeVar
+from typing import Annotated, Any, ClassVar, Generic, Self, TypeVar
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
+from app.persistence.queries import ResultPage
+
 T = TypeVar("T")
+
+#: ids are 64-bit database integers; larger numbers are refused (422) instead of overflowing the driver
+MAX_DB_ID = 2**63 - 1
+
+# --- field types shared by create and update schemas: each rule is written once ------------------------
+
+#: a reference to a stored record by its id
+RecordId = Annotated[int, Field(ge=1, le=MAX_DB_ID)]
+#: the unique name of a venue, controller, camera profile or stereo rig
+RecordName = Annotated[str, Field(min_length=1, max_length=200)]
 
 
 class InputModel(BaseModel):
@@ -17,7 +29,12 @@ class InputModel(BaseModel):
 
 
 class UpdateModel(InputModel):
-    """Base of PATCH bodies: a field left out keeps its value; only ``NULLABLE`` fields may be set to null."""
+    """Base of PATCH bodies: a field left out keeps its value; only ``NULLABLE`` fields may be set to null.
+
+    Each field is ``<the create schema's field type> | None = None``, the type shared with the create
+    schema (e.g. ``Diameter``), so a field rule is written once; ``tests/api/test_schemas.py`` checks
+    that every update schema has the fields and rules of its create schema.
+    """
 
     NULLABLE: ClassVar[frozenset[str]] = frozenset()
 
@@ -44,6 +61,11 @@ class Page(ReadModel, Generic[T]):
     total: int = Field(description="Number of items matching, over all pages.")
     limit: int
     offset: int
+
+    @classmethod
+    def of(cls, result: ResultPage[Any]) -> Self:
+        """The page a list service returned, its rows read into the item schema (``Page[VenueRead].of``)."""
+        return cls(items=result.items, total=result.total, limit=result.limit, offset=result.offset)
 
 
 class Problem(BaseModel):

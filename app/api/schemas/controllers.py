@@ -1,14 +1,14 @@
-"""Transmitter-controller schemas."""
+"""Transmitter-controller schemas (one type per field, shared by create and update)."""
 
 from __future__ import annotations
 
 import re
 from datetime import datetime
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import Field, field_validator
+from pydantic import AfterValidator, Field
 
-from app.api.schemas.common import InputModel, ReadModel, UpdateModel
+from app.api.schemas.common import InputModel, ReadModel, RecordName, UpdateModel
 
 # What pyserial's serial_for_url opens, plus our simulator scheme.
 _ADDRESS_PATTERN = re.compile(
@@ -30,28 +30,27 @@ def _check_address(address: str) -> str:
     return address
 
 
-class ControllerCreate(InputModel):
-    name: str = Field(min_length=1, max_length=200)
-    address: str = Field(max_length=500, examples=["/dev/ttyUSB0", "socket://10.0.0.7:4001"])
-    settings: dict[str, Any] = Field(
-        default_factory=dict, description="Transport settings, e.g. {'baudrate': 115200, 'timeout_s': 1}."
-    )
+#: a controller's address: a serial device or a URL that ``serial.serial_for_url`` opens
+Address = Annotated[
+    str,
+    Field(max_length=500, examples=["/dev/ttyUSB0", "socket://10.0.0.7:4001"]),
+    AfterValidator(_check_address),
+]
+TransportSettings = Annotated[
+    dict[str, Any], Field(description="Transport settings, e.g. {'baudrate': 115200, 'timeout_s': 1}.")
+]
 
-    @field_validator("address")
-    @classmethod
-    def _address_ok(cls, value: str) -> str:
-        return _check_address(value)
+
+class ControllerCreate(InputModel):
+    name: RecordName
+    address: Address
+    settings: TransportSettings = Field(default_factory=dict)
 
 
 class ControllerUpdate(UpdateModel):
-    name: str | None = Field(None, min_length=1, max_length=200)
-    address: str | None = Field(None, max_length=500)
-    settings: dict[str, Any] | None = None
-
-    @field_validator("address")
-    @classmethod
-    def _address_ok(cls, value: str | None) -> str | None:
-        return None if value is None else _check_address(value)
+    name: RecordName | None = None
+    address: Address | None = None
+    settings: TransportSettings | None = None
 
 
 class ControllerRead(ReadModel):

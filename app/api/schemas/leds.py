@@ -1,20 +1,31 @@
-"""LED and LED-map schemas."""
+"""LED and LED-map schemas.
+
+Each LED field has one type below (``XMetres``, ``Diameter`` …) used by both :class:`LedCreate` and
+:class:`LedUpdate`, so a rule is written once. The CSV columns are the same fields flattened (see
+:mod:`app.services.led_csv`).
+"""
 
 from __future__ import annotations
 
 from datetime import datetime
+from typing import Annotated
 
 from pydantic import Field, model_validator
 
-from app.api.schemas.common import InputModel, ReadModel, UnitVector3, UpdateModel
-from app.services.beacons import BeaconScheme, check_beacon_value
+from app.api.schemas.common import InputModel, ReadModel, RecordId, UnitVector3, UpdateModel
+from app.services.beacons import BEACON_VALUE_MIN, BeaconScheme, check_beacon_value
+
+#: largest CDMA code index an LED may carry (codes of up to 4096 chips)
+MAX_CDMA_CODE_INDEX = 4095
+#: largest controller output channel
+MAX_CHANNEL = 65535
 
 
 class Beacon(InputModel):
     """What the LED transmits: a scheme and its value (id, or tone frequency in Hz)."""
 
     scheme: BeaconScheme
-    value: int = Field(ge=0)
+    value: int = Field(ge=BEACON_VALUE_MIN)
 
     @model_validator(mode="after")
     def _value_in_range(self) -> Beacon:
@@ -27,71 +38,92 @@ def beacon_key(beacon: Beacon | None) -> tuple[str, int] | None:
     return None if beacon is None else (beacon.scheme, beacon.value)
 
 
-class _LedFields(InputModel):
-    label: str = Field("", max_length=100, description="Free name, e.g. 'LED 5'.")
-    x_m: float = Field(description="Venue-frame x of the lampshade centre (m).")
-    y_m: float = Field(description="Venue-frame y of the lampshade centre (m).")
-    z_m: float = Field(description="Venue-frame height of the lampshade centre (m).")
-    diameter_m: float = Field(gt=0, le=5, description="Lampshade (emitting disc) diameter (m).")
-    facing: UnitVector3 = Field(
-        default_factory=lambda: [0.0, 0.0, -1.0],
-        description="Normal of the emitting face, venue frame; normalised on input. Default straight down.",
-    )
+# --- one type per LED field -----------------------------------------------------------------------------
+
+Label = Annotated[str, Field(max_length=100, description="Free name, e.g. 'LED 5'.")]
+XMetres = Annotated[float, Field(description="Venue-frame x of the lampshade centre (m).")]
+YMetres = Annotated[float, Field(description="Venue-frame y of the lampshade centre (m).")]
+ZMetres = Annotated[float, Field(description="Venue-frame height of the lampshade centre (m).")]
+Diameter = Annotated[float, Field(gt=0, le=5, description="Lampshade (emitting disc) diameter (m).")]
+Facing = Annotated[
+    UnitVector3,
+    Field(
+        description="Normal of the emitting face, venue frame; normalised on input. Default straight down."
+    ),
+]
+TxPower = Annotated[float, Field(gt=0, le=10_000, description="Optical transmit power (W).")]
+LambertianOrder = Annotated[float, Field(gt=0, le=200)]
+HalfPowerAngle = Annotated[
+    float, Field(gt=0, lt=90, description="Semi-angle at half power; m = -ln 2 / ln cos(angle).")
+]
+CalibratedGain = Annotated[
+    float, Field(gt=0, description="Calibrated K in RSS = K cos^m(phi) cos(psi) / d^2 (any consistent unit).")
+]
+CalibratedOrder = Annotated[float, Field(gt=0, le=200, description="Calibrated Lambertian m.")]
+CdmaCodeIndex = Annotated[int, Field(ge=0, le=MAX_CDMA_CODE_INDEX)]
+Channel = Annotated[int, Field(ge=0, le=MAX_CHANNEL)]
+
+
+def _one_lambertian_spec(lambertian_order: float | None, half_power_angle_deg: float | None) -> None:
+    if lambertian_order is not None and half_power_angle_deg is not None:
+        raise ValueError("give lambertian_order or half_power_angle_deg, not both")
+
+
+class LedCreate(InputModel):
+    label: Label = ""
+    x_m: XMetres
+    y_m: YMetres
+    z_m: ZMetres
+    diameter_m: Diameter
+    facing: Facing = Field(default_factory=lambda: [0.0, 0.0, -1.0])
     beacon: Beacon
-    tx_power_w: float | None = Field(None, gt=0, le=10_000, description="Optical transmit power (W).")
-    lambertian_order: float | None = Field(None, gt=0, le=200)
-    half_power_angle_deg: float | None = Field(
-        None, gt=0, lt=90, description="Semi-angle at half power; m = -ln 2 / ln cos(angle)."
-    )
-    calibrated_gain: float | None = Field(
-        None, gt=0, description="Calibrated K in RSS = K cos^m(phi) cos(psi) / d^2 (any consistent unit)."
-    )
-    calibrated_order: float | None = Field(None, gt=0, le=200, description="Calibrated Lambertian m.")
-    cdma_code_index: int | None = Field(None, ge=0, le=4095)
-    controller_id: int | None = Field(None, ge=1, le=2**63 - 1)
-    channel: int | None = Field(None, ge=0, le=65535)
+    tx_power_w: TxPower | None = None
+    lambertian_order: LambertianOrder | None = None
+    half_power_angle_deg: HalfPowerAngle | None = None
+    calibrated_gain: CalibratedGain | None = None
+    calibrated_order: CalibratedOrder | None = None
+    cdma_code_index: CdmaCodeIndex | None = None
+    controller_id: RecordId | None = None
+    channel: Channel | None = None
 
     @model_validator(mode="after")
-    def _one_lambertian_spec(self) -> _LedFields:
-        if self.lambertian_order is not None and self.half_power_angle_deg is not None:
-            raise ValueError("give lambertian_order or half_power_angle_deg, not both")
+    def _consistent(self) -> LedCreate:
+        _one_lambertian_spec(self.lambertian_order, self.half_power_angle_deg)
         if self.channel is not None and self.controller_id is None:
             raise ValueError("channel needs a controller_id")
         return self
 
 
-class LedCreate(_LedFields):
-    pass
-
-
 class LedUpdate(UpdateModel):
-    """Partial update; fields left out keep their value, an explicit null clears an optional one."""
+    """Partial update; fields left out keep their value, an explicit null clears an optional one.
+
+    (Whether a channel has its controller is checked on the merged LED, by the service.)
+    """
 
     NULLABLE = frozenset(
         {"tx_power_w", "lambertian_order", "half_power_angle_deg", "calibrated_gain", "calibrated_order",
          "cdma_code_index", "controller_id", "channel"}
     )  # fmt: skip
 
-    label: str | None = Field(None, max_length=100)
-    x_m: float | None = None
-    y_m: float | None = None
-    z_m: float | None = None
-    diameter_m: float | None = Field(None, gt=0, le=5)
-    facing: UnitVector3 | None = None
+    label: Label | None = None
+    x_m: XMetres | None = None
+    y_m: YMetres | None = None
+    z_m: ZMetres | None = None
+    diameter_m: Diameter | None = None
+    facing: Facing | None = None
     beacon: Beacon | None = None
-    tx_power_w: float | None = Field(None, gt=0, le=10_000)
-    lambertian_order: float | None = Field(None, gt=0, le=200)
-    half_power_angle_deg: float | None = Field(None, gt=0, lt=90)
-    calibrated_gain: float | None = Field(None, gt=0)
-    calibrated_order: float | None = Field(None, gt=0, le=200)
-    cdma_code_index: int | None = Field(None, ge=0, le=4095)
-    controller_id: int | None = Field(None, ge=1, le=2**63 - 1)
-    channel: int | None = Field(None, ge=0, le=65535)
+    tx_power_w: TxPower | None = None
+    lambertian_order: LambertianOrder | None = None
+    half_power_angle_deg: HalfPowerAngle | None = None
+    calibrated_gain: CalibratedGain | None = None
+    calibrated_order: CalibratedOrder | None = None
+    cdma_code_index: CdmaCodeIndex | None = None
+    controller_id: RecordId | None = None
+    channel: Channel | None = None
 
     @model_validator(mode="after")
-    def _one_lambertian_spec(self) -> LedUpdate:
-        if self.lambertian_order is not None and self.half_power_angle_deg is not None:
-            raise ValueError("give lambertian_order or half_power_angle_deg, not both")
+    def _consistent(self) -> LedUpdate:
+        _one_lambertian_spec(self.lambertian_order, self.half_power_angle_deg)
         return self
 
 
@@ -124,6 +156,9 @@ class LedMapRead(ReadModel):
 
 
 class LedMapPut(InputModel):
-    """The whole LED map of a venue; replaces what is stored, atomically."""
+    """The whole LED map of a venue; replaces what is stored, atomically.
 
-    leds: list[LedCreate] = Field(max_length=10_000)
+    At most ``VLP_MAX_LEDS_PER_VENUE`` LEDs (default 10 000); a longer map is 422.
+    """
+
+    leds: list[LedCreate]

@@ -2,23 +2,29 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from app.api.schemas.common import InputModel
+from app.api.schemas.common import InputModel, RecordId
 from app.api.schemas.leds import Beacon
+
+#: the client's name of a path node, unique within the venue's graph
+NodeKey = Annotated[str, Field(min_length=1, max_length=100)]
+#: a venue-frame floor coordinate (m)
+FloorX = Annotated[float, Field(description="Venue-frame x (m).")]
+FloorY = Annotated[float, Field(description="Venue-frame y (m).")]
 
 
 class PathNodeIn(InputModel):
-    key: str = Field(min_length=1, max_length=100)
-    x_m: float
-    y_m: float
+    key: NodeKey
+    x_m: FloorX
+    y_m: FloorY
 
 
 class PathEdgeIn(InputModel):
-    from_key: str = Field(min_length=1, max_length=100)
-    to_key: str = Field(min_length=1, max_length=100)
+    from_key: NodeKey
+    to_key: NodeKey
     one_way: bool = Field(False, description="Travel only from from_key to to_key.")
 
 
@@ -38,8 +44,8 @@ class PathGraphRead(BaseModel):
 
 
 class XY(InputModel):
-    x_m: float
-    y_m: float
+    x_m: FloorX
+    y_m: FloorY
 
 
 class FixPosition(InputModel):
@@ -59,7 +65,7 @@ class FixPosition(InputModel):
 class RouteTargetIn(InputModel):
     """Exactly one of: an LED (by id or beacon), a node of the path graph, or a point."""
 
-    led_id: int | None = Field(None, ge=1, le=2**63 - 1)
+    led_id: RecordId | None = None
     beacon: Beacon | None = None
     node: str | None = Field(None, max_length=100)
     point: XY | None = None

@@ -8,7 +8,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from app.algorithms.photodiode.pipeline import PowerReading
-from app.api.schemas.common import InputModel
+from app.api.schemas.common import InputModel, ReadModel
 from app.api.schemas.leds import Beacon, beacon_key
 
 
@@ -102,3 +102,27 @@ class CalibrationRequest(InputModel):
     survey: list[SurveyPointIn] = Field(min_length=3, max_length=100_000)
     fov_deg: float = Field(90.0, gt=0, le=90)
     apply: bool = Field(True, description="Store the fitted K and m in the LED map when every LED fits.")
+
+
+class LedCalibrationRead(ReadModel):
+    """One LED's survey fit: RSS = K cos^m φ cos ψ / d² (Paper C eq. 1 with the constants folded into K)."""
+
+    led_id: int
+    calibrated: bool = Field(description="False when this LED could not be fitted (see reason).")
+    reason: str | None = None
+    gain_k: float | None = Field(None, description="Gain K in the survey's power unit × m².")
+    order_m: float | None = Field(None, description="Lambertian order m.")
+    rms_residual: float | None = Field(None, description="RMS of fitted − measured power (survey unit).")
+    relative_rms: float | None = Field(None, description="RMS of (fitted − measured) / measured.")
+    points_used: int = Field(description="Survey points that saw this LED.")
+
+
+class CalibrationRead(ReadModel):
+    """The result of ``POST /v1/venues/{venue_id}/leds/calibrate``."""
+
+    venue_id: int
+    map_version: int = Field(description="The map version after the call (bumped when the fit was stored).")
+    success: bool = Field(description="True when every LED fitted.")
+    reason: str | None = Field(None, description="Why not every LED fitted.")
+    stored: bool = Field(description="True when the fit was written to the LED map.")
+    leds: list[LedCalibrationRead]

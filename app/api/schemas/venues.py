@@ -1,42 +1,52 @@
-"""Venue schemas."""
+"""Venue schemas (one type per field, shared by create and update)."""
 
 from __future__ import annotations
 
 from datetime import datetime
+from typing import Annotated
 
 from pydantic import Field
 
-from app.api.schemas.common import InputModel, ReadModel, UpdateModel
+from app.api.schemas.common import InputModel, ReadModel, RecordName, UpdateModel
 from app.services.beacons import BeaconScheme
 
-_SIZE = {"gt": 0, "le": 10_000}
+#: largest venue extent along any axis (m)
+MAX_EXTENT_M = 10_000
 
-
-class VenueCreate(InputModel):
-    name: str = Field(min_length=1, max_length=200, examples=["Paper A room"])
-    description: str = Field("", max_length=5000)
-    size_x_m: float = Field(description="Extent along x (m).", **_SIZE)
-    size_y_m: float = Field(description="Extent along y (m).", **_SIZE)
-    size_z_m: float = Field(description="Floor-to-ceiling height (m).", **_SIZE)
-    y_axis_azimuth_deg: float = Field(
-        0.0,
+Description = Annotated[str, Field(max_length=5000)]
+SizeX = Annotated[float, Field(gt=0, le=MAX_EXTENT_M, description="Extent along x (m).")]
+SizeY = Annotated[float, Field(gt=0, le=MAX_EXTENT_M, description="Extent along y (m).")]
+SizeZ = Annotated[float, Field(gt=0, le=MAX_EXTENT_M, description="Floor-to-ceiling height (m).")]
+Azimuth = Annotated[
+    float,
+    Field(
         ge=0,
         lt=360,
         description=(
             "Compass heading of the venue's +y axis (deg, clockwise from magnetic north). "
             "0 means +y points north. Turns an IMU's magnetic heading into venue heading."
         ),
-    )
+    ),
+]
+
+
+class VenueCreate(InputModel):
+    name: RecordName = Field(examples=["Paper A room"])
+    description: Description = ""
+    size_x_m: SizeX
+    size_y_m: SizeY
+    size_z_m: SizeZ
+    y_axis_azimuth_deg: Azimuth = 0.0
     default_beacon_scheme: BeaconScheme = "manchester"
 
 
 class VenueUpdate(UpdateModel):
-    name: str | None = Field(None, min_length=1, max_length=200)
-    description: str | None = Field(None, max_length=5000)
-    size_x_m: float | None = Field(None, **_SIZE)
-    size_y_m: float | None = Field(None, **_SIZE)
-    size_z_m: float | None = Field(None, **_SIZE)
-    y_axis_azimuth_deg: float | None = Field(None, ge=0, lt=360)
+    name: RecordName | None = None
+    description: Description | None = None
+    size_x_m: SizeX | None = None
+    size_y_m: SizeY | None = None
+    size_z_m: SizeZ | None = None
+    y_axis_azimuth_deg: Azimuth | None = None
     default_beacon_scheme: BeaconScheme | None = None
 
 
