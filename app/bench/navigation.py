@@ -90,7 +90,8 @@ def render(result: dict[str, Any]) -> str:
          fmt(corridor["graph_ms"]["p95"], 1, 3), "—"],
     ]  # fmt: skip
     return table(
-        f"Route planning time per route, ms ({routes} routes each)",
+        f"Route planning time per route, ms ({routes} routes each; the corridor network's index was built once, "
+        f"in {fmt(corridor['index_build_ms'], 1, 1)} ms)",
         ["network", "planner", "median", "p95", "length graph / grid"],
         rows,
     )

@@ -104,6 +104,8 @@ def render_region(result: dict[str, Any], section: str | None) -> str:
 
     Table titles become level-4 headings (the README nests them under one heading per benchmark).
     """
+    if section == "machine":
+        return render_machine(result) + "\n"
     benchmark = str(result["benchmark"])
     key = benchmark if section is None else f"{benchmark}.{section}"
     renderer = _renderers().get(key)
@@ -111,6 +113,15 @@ def render_region(result: dict[str, Any], section: str | None) -> str:
         raise ValueError(f"no renderer for benchmark {benchmark!r} section {section!r}")
     text = renderer(result)
     return re.sub(r"^### ", "#### ", text, flags=re.MULTILINE)
+
+
+def render_machine(result: dict[str, Any]) -> str:
+    """One line saying where and when a benchmark ran (from the facts its JSON recorded)."""
+    m = result["machine"]
+    return (
+        f"Run {m['when'][:10]} on {m['cpu_count']} cores ({m['machine']}), Python {m['python']}, "
+        f"numpy {m['numpy']}, OpenCV {m['opencv']}."
+    )
 
 
 def render_readme(readme: str, results_dir: Path) -> str:
