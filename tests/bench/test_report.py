@@ -7,7 +7,6 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from app.bench import report
 from app.cli import app
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -16,12 +15,12 @@ REGIONS = ["machine", "camera", "camera-decode-large", "pd", "navigation"]
 
 
 def test_readme_tables_match_the_committed_benchmark_json() -> None:
-    readme = (ROOT / "README.md").read_text()
-    assert report.readme_regions(readme) == REGIONS
-    rendered = report.render_readme(readme, RESULTS)
-    assert rendered == readme, (
-        "README.md is stale: run `vlp bench report` (or commit the benchmark JSON it quotes)"
+    result = CliRunner().invoke(
+        app, ["bench", "report", "--results", str(RESULTS), "--readme", str(ROOT / "README.md"), "--check"]
     )
+    # stale: run `vlp bench report` (or commit the benchmark JSON the README quotes)
+    assert result.exit_code == 0, result.output
+    assert f"(regions: {', '.join(REGIONS)})" in result.output
 
 
 def test_committed_results_are_default_seed_runs() -> None:
