@@ -32,6 +32,30 @@ class Settings(BaseSettings):
     )
     database_echo: bool = False
 
+    # --- database fault bounds (a request facing a slow or absent database answers 503 within these) ---
+    database_connect_timeout_s: float = Field(
+        2.0, gt=0, le=60, description="PostgreSQL: give up connecting after this long (s)."
+    )
+    database_statement_timeout_s: float = Field(
+        4.0,
+        gt=0,
+        le=600,
+        description="PostgreSQL statement_timeout: abort one statement after this long (s).",
+    )
+    database_lock_timeout_s: float = Field(
+        2.0, gt=0, le=600, description="PostgreSQL lock_timeout: stop waiting for a row or table lock (s)."
+    )
+    database_pool_timeout_s: float = Field(
+        2.0, gt=0, le=60, description="Wait at most this long for a free pooled connection (s)."
+    )
+    sqlite_busy_timeout_s: float = Field(
+        2.0, gt=0, le=600, description="SQLite busy timeout: wait this long for another writer's lock (s)."
+    )
+    readyz_timeout_s: float = Field(1.5, gt=0, le=60, description="/readyz answers within this long (s).")
+    database_retry_after_s: int = Field(
+        2, ge=0, le=3600, description="Retry-After (s) sent with a 503 when the database is unavailable."
+    )
+
     # --- request limits -----------------------------------------------------------
     max_body_bytes: int = Field(
         4 * 1024 * 1024, gt=0, description="Largest JSON/CSV request body accepted (bytes)."
@@ -71,6 +95,12 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=1, le=65535)
     cors_allow_origins: list[str] = Field(default_factory=lambda: ["*"])
+    request_header_timeout_s: float = Field(
+        10.0, gt=0, le=600, description="Drop a connection whose request line and headers take longer (s)."
+    )
+    request_body_timeout_s: float = Field(
+        30.0, gt=0, le=3600, description="Drop a request whose body takes longer than this to arrive (s)."
+    )
 
     @field_validator("database_url")
     @classmethod

@@ -8,16 +8,14 @@ from __future__ import annotations
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.openapi.utils import get_openapi
-from pydantic.json_schema import models_json_schema
 from sqlalchemy.exc import OperationalError, ProgrammingError
 
 from app import __version__
 from app.api.middleware import BodySizeLimitMiddleware, RequestContextMiddleware
+from app.api.openapi import install_openapi
 from app.api.problems import install_problem_handlers
 from app.api.router import build_api_router
 from app.api.routes import health
@@ -78,7 +76,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         max_upload_bytes=settings.max_upload_bytes,
     )
     app.add_middleware(RequestContextMiddleware)
-    app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
+    install_openapi(app)
     return app
 
 
@@ -93,24 +91,6 @@ def _bootstrap_admin(app: FastAPI, key: str) -> None:
         logger.error(
             "cannot store the bootstrap admin key: the database is not migrated (run `vlp db upgrade`)"
         )
-
-
-def _openapi(app: FastAPI) -> dict[str, Any]:
-    """OpenAPI with the shared schemas that routes reference only by name (fix, LED-map bodies)."""
-    if app.openapi_schema:
-        return app.openapi_schema
-    from app.api.schemas.fixes import FixRead
-    from app.api.schemas.leds import LedMapPut
-
-    schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
-    _, extra = models_json_schema(
-        [(FixRead, "serialization"), (LedMapPut, "validation")], ref_template="#/components/schemas/{model}"
-    )
-    components = schema.setdefault("components", {}).setdefault("schemas", {})
-    for name, definition in extra.get("$defs", {}).items():
-        components.setdefault(name, definition)
-    app.openapi_schema = schema
-    return schema
 
 
 def run(settings: Settings) -> None:
