@@ -31,9 +31,9 @@ def _settings(database_url: str | None = None) -> Settings:
 
 
 def _engine(settings: Settings) -> Engine:
-    from app.persistence.session import make_engine
+    from app.persistence.session import DatabaseTimeouts, make_engine
 
-    return make_engine(settings.database_url)
+    return make_engine(settings.database_url, timeouts=DatabaseTimeouts.from_settings(settings))
 
 
 DatabaseOption = Annotated[

@@ -33,17 +33,33 @@ class Settings(BaseSettings):
     database_echo: bool = False
 
     # --- database fault bounds (a request facing a slow or absent database answers 503 within these) ---
+    # Applied by app.persistence.session.make_engine (DatabaseTimeouts.from_settings). With the defaults
+    # a request facing a locked table answers 503 after 2 s, an unreachable or silent server after at
+    # most 5 s; /readyz answers within 1.5 s whatever the database does.
     database_connect_timeout_s: float = Field(
-        2.0, gt=0, le=60, description="PostgreSQL: give up connecting after this long (s)."
+        2.0,
+        gt=0,
+        le=60,
+        description=(
+            "PostgreSQL: give up opening a connection after this long (s); libpq counts whole seconds "
+            "and waits at least 2 s."
+        ),
     )
     database_statement_timeout_s: float = Field(
         4.0,
         gt=0,
         le=600,
-        description="PostgreSQL statement_timeout: abort one statement after this long (s).",
+        description=(
+            "PostgreSQL statement_timeout: the server aborts one statement after this long (s); if no "
+            "answer comes 1 s later (a frozen link or server) the client drops the connection. "
+            "Migrations are exempt."
+        ),
     )
     database_lock_timeout_s: float = Field(
-        2.0, gt=0, le=600, description="PostgreSQL lock_timeout: stop waiting for a row or table lock (s)."
+        2.0,
+        gt=0,
+        le=600,
+        description="PostgreSQL lock_timeout: stop waiting for a table or row lock after this long (s).",
     )
     database_pool_timeout_s: float = Field(
         2.0, gt=0, le=60, description="Wait at most this long for a free pooled connection (s)."
@@ -51,9 +67,14 @@ class Settings(BaseSettings):
     sqlite_busy_timeout_s: float = Field(
         2.0, gt=0, le=600, description="SQLite busy timeout: wait this long for another writer's lock (s)."
     )
-    readyz_timeout_s: float = Field(1.5, gt=0, le=60, description="/readyz answers within this long (s).")
+    readyz_timeout_s: float = Field(
+        1.5, gt=0, le=60, description="/readyz answers within this long (s), 503 if the check is slower."
+    )
     database_retry_after_s: int = Field(
-        2, ge=0, le=3600, description="Retry-After (s) sent with a 503 when the database is unavailable."
+        2,
+        ge=0,
+        le=3600,
+        description="Retry-After (s) sent with a 503 when the database is unavailable (and by /readyz).",
     )
 
     # --- request limits -----------------------------------------------------------
@@ -96,10 +117,18 @@ class Settings(BaseSettings):
     port: int = Field(8000, ge=1, le=65535)
     cors_allow_origins: list[str] = Field(default_factory=lambda: ["*"])
     request_header_timeout_s: float = Field(
-        10.0, gt=0, le=600, description="Drop a connection whose request line and headers take longer (s)."
+        10.0,
+        gt=0,
+        le=600,
+        description="`vlp serve`: close a connection whose request line and headers are not complete this "
+        "long after it opened or after its previous response (s); 408 if a request had begun.",
     )
     request_body_timeout_s: float = Field(
-        30.0, gt=0, le=3600, description="Drop a request whose body takes longer than this to arrive (s)."
+        30.0,
+        gt=0,
+        le=3600,
+        description="End a request whose body has not fully arrived this long after its headers (s): 408, "
+        "connection closed. 30 s needs 18 Mbit/s for a 64 MiB upload, 1.3 Mbit/s for a 5 MB photo.",
     )
 
     @field_validator("database_url")

@@ -10,6 +10,7 @@
      +-- InvalidInput          well-formed but wrong: an LED outside its venue, a broken CSV …
      +-- PayloadTooLarge       a body or an image over the configured limit
      +-- UnsupportedMediaType  a body in a format the endpoint does not read
+     +-- ServiceUnavailable    the database is unreachable, locked or too slow right now: retry later
      +-- AuthError
           +-- Unauthenticated  no key, or a key that is unknown or revoked
           +-- Forbidden        a valid key whose role may not do this
@@ -85,6 +86,21 @@ class UnsupportedMediaType(VlpError):
 
     code = "unsupported-media-type"
     title = "Unsupported media type"
+
+
+class ServiceUnavailable(VlpError):
+    """A transient failure of something the service depends on (the database): the client should retry.
+
+    ``retry_after_s`` (when set) becomes the ``Retry-After`` header; ``reason`` names the kind of fault
+    (e.g. ``database-locked``) in the problem body.
+    """
+
+    code = "service-unavailable"
+    title = "Service temporarily unavailable"
+
+    def __init__(self, detail: str, *, retry_after_s: int | None = None, **extra: Any) -> None:
+        super().__init__(detail, **extra)
+        self.retry_after_s = retry_after_s
 
 
 class AuthError(VlpError):

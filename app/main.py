@@ -1,6 +1,8 @@
 """Application factory. ``create_app(settings)`` builds the app; the lifespan owns the engine.
 
-Run with ``vlp serve`` (migrates first) or ``uvicorn --factory app.main:create_app``.
+Run with ``vlp serve`` (migrates first, and gives request headers ``request_header_timeout_s``), or
+``uvicorn --factory app.main:create_app --http app.api.server:HeaderDeadlineProtocol`` (headers get
+the protocol's default of 10 s; without ``--http`` uvicorn gives them no deadline at all).
 """
 
 from __future__ import annotations
@@ -14,14 +16,15 @@ from fastapi.middleware.cors import CORSMiddleware
 from sqlalchemy.exc import OperationalError, ProgrammingError
 
 from app import __version__
-from app.api.middleware import BodySizeLimitMiddleware, RequestContextMiddleware
+from app.api.auth_gate import AuthGateMiddleware
+from app.api.middleware import BodyDeadlineMiddleware, BodySizeLimitMiddleware, RequestContextMiddleware
 from app.api.openapi import install_openapi
 from app.api.problems import install_problem_handlers
 from app.api.router import build_api_router
 from app.api.routes import health
 from app.config import Settings, get_settings
 from app.observability import configure_logging
-from app.persistence.session import make_engine, make_session_factory, session_scope
+from app.persistence.session import DatabaseTimeouts, make_engine, make_session_factory, session_scope
 
 logger = logging.getLogger("app")
 
@@ -41,7 +44,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        engine = make_engine(settings.database_url, echo=settings.database_echo)
+        engine = make_engine(
+            settings.database_url,
+            echo=settings.database_echo,
+            timeouts=DatabaseTimeouts.from_settings(settings),
+        )
         app.state.engine = engine
         app.state.session_factory = make_session_factory(engine)
         if settings.bootstrap_admin_key:
@@ -62,18 +69,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_problem_handlers(app)
     app.include_router(health.router)
     app.include_router(build_api_router())
-    # Middleware run outside-in in reverse order of adding: request id first, then size limit, then CORS.
+    # Middleware run outside-in in reverse order of adding: request id and access log; CORS (answers
+    # preflights, adds its headers to every answer below it, refusals included); the auth gate (401/403
+    # from the headers alone, before any body byte); the body deadline; the body size limit.
+    app.add_middleware(
+        BodySizeLimitMiddleware,
+        max_body_bytes=settings.max_body_bytes,
+        max_upload_bytes=settings.max_upload_bytes,
+    )
+    app.add_middleware(BodyDeadlineMiddleware, timeout_s=settings.request_body_timeout_s)
+    app.add_middleware(AuthGateMiddleware)
     app.add_middleware(
         CORSMiddleware,
         allow_origins=settings.cors_allow_origins,
         allow_methods=["*"],
         allow_headers=["*"],
         expose_headers=["ETag", "X-Request-ID"],
-    )
-    app.add_middleware(
-        BodySizeLimitMiddleware,
-        max_body_bytes=settings.max_body_bytes,
-        max_upload_bytes=settings.max_upload_bytes,
     )
     app.add_middleware(RequestContextMiddleware)
     install_openapi(app)
@@ -94,11 +105,8 @@ def _bootstrap_admin(app: FastAPI, key: str) -> None:
 
 
 def run(settings: Settings) -> None:
-    """Serve with uvicorn (used by ``vlp serve``)."""
-    import uvicorn
+    """Serve with uvicorn (used by ``vlp serve``), with the request-header deadline of :mod:`app.api.server`."""
+    from app.api.server import serve
 
     configure_logging(settings.log_level, json_lines=settings.log_json)
-    # our RequestContextMiddleware writes the access log (with request ids), so uvicorn's is off
-    uvicorn.run(
-        create_app(settings), host=settings.host, port=settings.port, log_config=None, access_log=False
-    )
+    serve(create_app(settings), settings)

@@ -5,9 +5,11 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from alembic.script import ScriptDirectory
 from typer.testing import CliRunner
 
 from app.cli import app
+from app.persistence.migrate import alembic_config
 
 runner = CliRunner()
 
@@ -38,7 +40,8 @@ def test_demo_keys_and_db_commands(tmp_path: Path) -> None:
     down = runner.invoke(app, ["db", "downgrade", "base", "--database-url", url])
     assert down.exit_code == 0 and "base" in down.output
     up = runner.invoke(app, ["db", "upgrade", "--database-url", url])
-    assert up.exit_code == 0 and "0001" in up.output
+    head = ScriptDirectory.from_config(alembic_config(url)).get_current_head()
+    assert up.exit_code == 0 and f"database at revision {head}" in up.output
 
 
 def test_openapi_command_writes_a_file(tmp_path: Path) -> None:

@@ -5,15 +5,21 @@ schema in one place. Conventions (README "Conventions"): positions in the venue 
 metres, z up); ``heading_deg`` clockwise from venue +y seen from above, in [0, 360); covariances in m².
 
 A no-fix has ``position_m`` None and ``no_fix_reason`` set; it carries no heading and no uncertainty.
+
+Every number a :class:`Fix` carries is finite: :func:`make_fix` turns a solver "success" whose position,
+covariance or heading is not finite (an overflow, a 0/0) into a no-fix whose reason starts with
+:data:`NUMERICAL_FAILURE`, and drops any other non-finite number (a bound, a residual, a per-LED value)
+to None. A response therefore never shows ``x_m: null`` or an infinite accuracy.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -23,6 +29,9 @@ from app.algorithms.venue import VenueSnapshot
 
 FloatArray = NDArray[np.float64]
 Modality = Literal["camera", "stereo", "pd"]
+
+#: how the reason of a no-fix made from a non-finite solver result begins
+NUMERICAL_FAILURE = "numerical failure"
 
 #: χ²(2 dof) 95 % quantile: the 95 % circle of a 2-D Gaussian has radius sqrt(5.991 λ_max) (conservative)
 CHI2_2DOF_95 = 5.991
@@ -38,6 +47,45 @@ def horizontal_radius_95_m(covariance_m2: ArrayLike) -> float:
     cov = np.asarray(covariance_m2, dtype=float)
     horizontal_max = float(np.max(np.linalg.eigvalsh(cov[:2, :2])))
     return math.sqrt(max(horizontal_max, 0.0) * CHI2_2DOF_95)
+
+
+def _finite_or_none(value: float | None) -> float | None:
+    """``value`` as a float when it is a finite number, else None (a non-finite number reports nothing)."""
+    if value is None:
+        return None
+    number = float(value)
+    return number if math.isfinite(number) else None
+
+
+#: the float fields of :class:`ObservedLed` that :func:`make_fix` keeps finite
+_OBSERVED_FLOAT_FIELDS = (
+    "confidence", "pixel_u_px", "pixel_v_px", "diameter_px", "right_pixel_u_px", "right_pixel_v_px",
+    "power", "power_sigma", "snr_db", "residual",
+)  # fmt: skip
+
+
+def _finite_observation(led: ObservedLed) -> ObservedLed:
+    """The observation with every non-finite float field set to None (unchanged when all are finite)."""
+    bad: dict[str, Any] = {
+        name: None
+        for name in _OBSERVED_FLOAT_FIELDS
+        if getattr(led, name) is not None and not math.isfinite(float(getattr(led, name)))
+    }
+    return dataclasses.replace(led, **bad) if bad else led
+
+
+def _numerical_problem(
+    position: FloatArray, covariance: FloatArray | None, heading_deg: float | None
+) -> str | None:
+    """Why a solver's success is not a usable fix (a non-finite number), or None when it is."""
+    if not np.all(np.isfinite(position)):
+        shown = ", ".join(f"{v:g}" for v in position)
+        return f"{NUMERICAL_FAILURE}: the solver's position ({shown}) is not finite"
+    if covariance is not None and (covariance.shape != (3, 3) or not np.all(np.isfinite(covariance))):
+        return f"{NUMERICAL_FAILURE}: the solver's position covariance is not a finite 3×3 matrix"
+    if heading_deg is not None and not math.isfinite(float(heading_deg)):
+        return f"{NUMERICAL_FAILURE}: the solver's heading ({float(heading_deg):g}°) is not finite"
+    return None
 
 
 @dataclass(frozen=True)
@@ -123,19 +171,34 @@ def make_fix(
     The 95 % radius comes from the covariance (:func:`horizontal_radius_95_m`); the heading is wrapped
     into [0, 360). A no-fix keeps the per-LED observations and the residual but no heading, covariance
     or bound.
+
+    A success whose position, covariance or heading is not finite becomes a no-fix with a reason starting
+    "numerical failure: …" (module docstring; no LED is then marked used); non-finite bounds, residuals
+    and per-LED numbers become None. Finite results pass through unchanged.
     """
-    if not success or position_m is None:
+    observed = tuple(_finite_observation(led) for led in leds)
+    residual = _finite_or_none(residual)
+    problem: str | None = None
+    position: FloatArray | None = None
+    covariance: FloatArray | None = None
+    if success and position_m is not None:
+        position = np.asarray(position_m, dtype=float).reshape(3)
+        covariance = None if covariance_m2 is None else np.asarray(covariance_m2, dtype=float)
+        problem = _numerical_problem(position, covariance, heading_deg)
+    if position is None or problem is not None:
+        if problem is not None:  # the solver's "used" marks belong to a fix that is not given
+            observed = tuple(dataclasses.replace(led, used=False) if led.used else led for led in observed)
         return Fix(
             venue_id=venue.id, map_version=venue.map_version, modality=modality, method=method,
-            position_m=None, residual=residual, leds=tuple(leds), decoder=decoder, timings_ms=dict(timings_ms),
-            no_fix_reason=reason or "no fix",
+            position_m=None, residual=residual, leds=observed, decoder=decoder, timings_ms=dict(timings_ms),
+            no_fix_reason=problem or reason or "no fix",
         )  # fmt: skip
-    covariance = None if covariance_m2 is None else np.asarray(covariance_m2, dtype=float)
     return Fix(
         venue_id=venue.id, map_version=venue.map_version, modality=modality, method=method,
-        position_m=np.asarray(position_m, dtype=float).reshape(3),
+        position_m=position,
         heading_deg=None if heading_deg is None else geometry.wrap_deg(float(heading_deg)),
         covariance_m2=covariance,
-        accuracy_m=None if covariance is None else horizontal_radius_95_m(covariance),
-        crlb_m=crlb_m, residual=residual, leds=tuple(leds), decoder=decoder, timings_ms=dict(timings_ms),
+        accuracy_m=None if covariance is None else _finite_or_none(horizontal_radius_95_m(covariance)),
+        crlb_m=_finite_or_none(crlb_m), residual=residual, leds=observed, decoder=decoder,
+        timings_ms=dict(timings_ms),
     )  # fmt: skip

@@ -127,18 +127,25 @@ def tilt_from_gravity(gravity_device: ArrayLike) -> tuple[float, float]:
     ``up_device = R_world_deviceᵀ · ẑ = (−cos θ sin φ, sin θ, cos θ cos φ)``, θ = asin(u_y),
     φ = atan2(−u_x, u_z).
 
+    Only the direction matters, so the vector is first scaled by a power of two that brings its
+    largest component into [0.5, 1): the norm of a reading such as (1e200, 0, 1e200) then neither
+    overflows (which made it look like a flat phone) nor underflows, and because scaling by 2^k is
+    exact in binary floating point, ordinary readings give bit-for-bit the angles they gave unscaled.
+
     Raises
     ------
     ValueError
-        If the vector is not finite or has (near) zero length.
+        If the vector is not finite or has (near) zero length (below 1e-6 in the caller's unit).
     """
     g = np.asarray(gravity_device, dtype=float).reshape(-1)
     if g.shape != (3,) or not np.all(np.isfinite(g)):
         raise ValueError("gravity_device must be three finite numbers")
-    norm = float(np.linalg.norm(g))
-    if norm < 1e-6:
+    largest = float(np.max(np.abs(g)))
+    if largest < 1e-6 and float(np.linalg.norm(g)) < 1e-6:  # the norm is ≥ the largest component
         raise ValueError("gravity_device must not be the zero vector")
-    up = g / norm
+    exponent = math.frexp(largest)[1]  # largest = mantissa · 2^exponent, mantissa in [0.5, 1)
+    scaled = np.ldexp(g, -exponent)  # exact: g · 2^−exponent
+    up = scaled / float(np.linalg.norm(scaled))
     pitch = math.degrees(math.asin(max(-1.0, min(1.0, up[1]))))
     roll = math.degrees(math.atan2(-up[0], up[2]))
     return pitch, roll

@@ -1,4 +1,7 @@
-"""ASGI middleware: request ids and access logs; request-body size limits."""
+"""ASGI middleware: request ids and access logs; request-body size limits and read deadlines.
+
+All of it is pure ASGI (no ``BaseHTTPMiddleware``): nothing buffers a body.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +12,7 @@ import time
 import uuid
 from typing import Any
 
+import anyio
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -138,6 +142,63 @@ class BodySizeLimitMiddleware:
         await self.app(scope, limited_receive, send)
 
 
+class BodyDeadlineMiddleware:
+    """End a request whose body has not fully arrived ``timeout_s`` after its headers did.
+
+    The deadline runs from the moment the app is called (the server has parsed the headers) to the
+    last body chunk. A ``receive`` that would wait past it raises a 408 ``HTTPException`` with
+    ``Connection: close`` instead, which the app's handler answers as problem+json; the server then
+    closes the connection instead of waiting for the rest of the body. If the app swallowed that error
+    without answering, this middleware sends the 408 itself; if the response had already started,
+    the request is ended without completing it, and the server closes the connection. Requests whose
+    headers announce no body (no Content-Length, no Transfer-Encoding) pass through untouched.
+    """
+
+    def __init__(self, app: ASGIApp, *, timeout_s: float) -> None:
+        self.app = app
+        self.timeout_s = timeout_s
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or not announces_body(scope):
+            await self.app(scope, receive, send)
+            return
+        deadline_s = anyio.current_time() + self.timeout_s
+        detail = f"the request body did not arrive within {self.timeout_s:g} s"
+        state = {"body_complete": False, "timed_out": False, "response_started": False}
+
+        async def receive_before_deadline() -> Message:
+            if state["body_complete"]:
+                return await receive()
+            message: Message | None = None
+            # a deadline already past still returns a chunk the server holds (no wait, no checkpoint)
+            with anyio.move_on_after(deadline_s - anyio.current_time()):
+                message = await receive()
+            if message is None:
+                state["timed_out"] = True
+                raise HTTPException(408, detail, headers={"Connection": "close"})
+            if message["type"] != "http.request" or not message.get("more_body", False):
+                state["body_complete"] = True
+            return message
+
+        async def send_tracking(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                state["response_started"] = True
+            await send(message)
+
+        try:
+            await self.app(scope, receive_before_deadline, send_tracking)
+        except Exception:
+            if not state["timed_out"]:
+                raise
+            if state["response_started"]:
+                error_logger.warning("request body timed out after the response started; closing")
+                return  # the server closes a connection whose response was not completed
+        if state["timed_out"] and not state["response_started"]:
+            code, title = http_problem_type(408)
+            body = problem_body(408, code=code, title=title, detail=detail, instance=scope.get("path"))
+            await _send_problem(send, 408, body)
+
+
 async def _send_problem(send: Send, status: int, body: dict[str, Any]) -> None:
     """Send a problem body (built by :func:`app.api.problems.problem_body`) as the whole response."""
     payload = json.dumps(body).encode()
@@ -160,3 +221,14 @@ def _header(scope: Scope, name: bytes) -> str | None:
         if key.lower() == name:
             return value.decode("latin-1")
     return None
+
+
+def announces_body(scope: Scope) -> bool:
+    """Whether the request's headers announce a body (RFC 9112 §6.3: Content-Length > 0 or chunked)."""
+    for name, value in scope.get("headers", []):
+        name = name.lower()
+        if name == b"transfer-encoding":
+            return True
+        if name == b"content-length" and value.strip() not in (b"0", b""):
+            return True
+    return False

@@ -1,30 +1,49 @@
 """RFC 9457 problem details: the one place where errors become HTTP responses.
 
 Each domain-error family maps to one status; validation errors to 422; Starlette's HTTP errors
-(unknown route, wrong method, body too large) keep their status. Anything else is a bug:
-``RequestContextMiddleware`` logs it with its traceback and the request id and answers a 500 problem
-that does not leak internals.
+(unknown route, wrong method, body too large) keep their status, and a 405 lists every method the path
+has in ``Allow``. Database faults the client should retry (unreachable, locked, too slow, pool
+exhausted: :func:`app.persistence.faults.classify_database_error`) become 503 ``service-unavailable``
+with ``Retry-After``; a JSON body nested deeper than the parser goes is 400 ``json-too-deep``. Anything
+else is a bug: ``RequestContextMiddleware`` logs it with its traceback and the request id and answers a
+500 problem that does not leak internals.
 """
 
 from __future__ import annotations
 
+import logging
+import sys
+from collections.abc import Callable, Iterable, Sequence
 from http import HTTPStatus
 from typing import Any
 
+import fastapi.routing
 from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from sqlalchemy import exc as sa_exc
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import BaseRoute
 
 from app import errors
 from app.observability import request_id_var
+from app.persistence.faults import classify_database_error
+
+logger = logging.getLogger("app.api")
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 PROBLEM_TYPE_BASE = "https://vlp.dev/problems/"
 #: the problem type of a bug (an unhandled exception), answered by ``RequestContextMiddleware``
 INTERNAL_ERROR_CODE = "internal-error"
 INTERNAL_ERROR_TITLE = "Internal server error"
+#: the problem type of a JSON body nested deeper than the parser can follow
+JSON_TOO_DEEP_CODE = "json-too-deep"
+JSON_TOO_DEEP_TITLE = "JSON nested too deeply"
+#: ``Retry-After`` of a 503 when the app's settings do not say (they always do in the service)
+DEFAULT_RETRY_AFTER_S = 2
+#: the order methods are listed in ``Allow``; others follow alphabetically
+_METHOD_ORDER = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
 
 STATUS_BY_ERROR: tuple[tuple[type[errors.VlpError], int], ...] = (
     (errors.NotFound, 404),
@@ -36,6 +55,7 @@ STATUS_BY_ERROR: tuple[tuple[type[errors.VlpError], int], ...] = (
     (errors.UnsupportedMediaType, 415),
     (errors.Unauthenticated, 401),
     (errors.Forbidden, 403),
+    (errors.ServiceUnavailable, 503),
 )
 
 
@@ -96,8 +116,88 @@ def status_for(error: errors.VlpError) -> int:
 async def _vlp_error(request: Request, error: Exception) -> JSONResponse:
     assert isinstance(error, errors.VlpError)
     status, body = error_problem_body(error, instance=request.url.path)
-    headers = {"WWW-Authenticate": 'ApiKey header="X-API-Key"'} if status == 401 else None
+    headers: dict[str, str] | None = None
+    if status == 401:
+        headers = {"WWW-Authenticate": 'ApiKey header="X-API-Key"'}
+    elif isinstance(error, errors.ServiceUnavailable):
+        retry_after_s = error.retry_after_s
+        if retry_after_s is None:
+            retry_after_s = _configured_retry_after_s(request)
+        headers = {"Retry-After": str(retry_after_s)}
     return JSONResponse(body, status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers)
+
+
+def _configured_retry_after_s(request: Request) -> int:
+    settings = getattr(request.app.state, "settings", None)
+    return int(getattr(settings, "database_retry_after_s", DEFAULT_RETRY_AFTER_S))
+
+
+async def _database_error(request: Request, error: Exception) -> JSONResponse:
+    """A database fault → 503 ``service-unavailable`` with ``Retry-After``; any other database error is a bug.
+
+    Bugs (bad SQL, a missing table, an unexpected constraint) are raised on, so the request-context
+    middleware logs them and answers 500.
+    """
+    fault = classify_database_error(error)
+    if fault is None:
+        raise error
+    original = getattr(error, "orig", None)
+    logger.warning(
+        "database unavailable on %s %s: %s",
+        request.method,
+        request.url.path,
+        fault.detail,
+        extra={
+            "reason": fault.reason,
+            "error": type(original or error).__name__,
+            "sqlstate": getattr(original, "sqlstate", None) or getattr(original, "sqlite_errorname", None),
+        },
+    )
+    unavailable = errors.ServiceUnavailable(
+        f"the database is unavailable: {fault.detail}; retry later",
+        retry_after_s=_configured_retry_after_s(request),
+        reason=fault.reason,
+    )
+    return await _vlp_error(request, unavailable)
+
+
+def json_too_deep_response(request: Request) -> JSONResponse:
+    """The 400 problem of a JSON body whose arrays and objects nest deeper than the parser follows."""
+    return problem_response(
+        400,
+        code=JSON_TOO_DEEP_CODE,
+        title=JSON_TOO_DEEP_TITLE,
+        detail=(
+            "the JSON body nests arrays and objects deeper than the parser allows "
+            f"(fewer than {sys.getrecursionlimit()} levels)"
+        ),
+        instance=request.url.path,
+    )
+
+
+def is_json_depth_error(error: BaseException) -> bool:
+    """Whether ``error`` is the :class:`RecursionError` of the ``json`` module parsing a too-deep document.
+
+    The C decoder counts its nesting against the interpreter's recursion limit and raises
+    :class:`RecursionError` at it (no stack overflow); any other :class:`RecursionError` is a bug.
+    """
+    if not isinstance(error, RecursionError):
+        return False
+    if "decoding a JSON" in str(error):
+        return True
+    traceback = error.__traceback__
+    while traceback is not None:
+        if traceback.tb_frame.f_globals.get("__name__") == "json.decoder":  # decoding, not encoding
+            return True
+        traceback = traceback.tb_next
+    return False
+
+
+async def _recursion_error(request: Request, error: Exception) -> JSONResponse:
+    """A request body parsed with ``json.loads`` (e.g. the LED map) that nests too deeply → 400."""
+    if not is_json_depth_error(error):
+        raise error
+    return json_too_deep_response(request)
 
 
 async def _validation_error(request: Request, error: Exception) -> JSONResponse:
@@ -119,16 +219,52 @@ async def _validation_error(request: Request, error: Exception) -> JSONResponse:
 
 async def _http_error(request: Request, error: Exception) -> JSONResponse:
     assert isinstance(error, StarletteHTTPException)
+    if error.status_code == 400 and is_json_depth_error(error.__cause__ or error):
+        return json_too_deep_response(request)  # FastAPI's own body parsing hit the depth limit
     code, title = http_problem_type(error.status_code)
     detail = error.detail if isinstance(error.detail, str) else title
+    headers = dict(error.headers or {})
+    if error.status_code == 405:
+        allowed = allowed_methods(request)
+        if allowed:
+            headers["Allow"] = ", ".join(allowed)
+            detail = f"{request.method} is not allowed here; allowed: {headers['Allow']}"
     return problem_response(
         error.status_code,
         code=code,
         title=title,
         detail=detail,
         instance=request.url.path,
-        headers=getattr(error, "headers", None),
+        headers=headers or None,
     )
+
+
+def allowed_methods(request: Request) -> list[str]:
+    """Every method some route of the app serves at this request's path (for ``Allow`` on a 405).
+
+    Starlette's 405 names only the methods of the first route whose path matched; a path served by
+    several routes (``GET``, ``PUT`` and ``POST`` on ``/venues/{id}/leds``) needs them all.
+    """
+    path = request.scope.get("path", "")
+    root_path = request.scope.get("root_path", "")
+    if root_path and path.startswith(root_path):
+        path = path[len(root_path) :] or "/"
+    methods: set[str] = set()
+    for route in _flat_routes(request.app.router.routes):
+        path_regex = getattr(route, "path_regex", None)
+        route_methods = getattr(route, "methods", None)
+        if path_regex is not None and route_methods and path_regex.match(path):
+            methods |= set(route_methods)
+    rank = {method: i for i, method in enumerate(_METHOD_ORDER)}
+    return sorted(methods, key=lambda method: (rank.get(method, len(rank)), method))
+
+
+def _flat_routes(routes: Sequence[BaseRoute]) -> Iterable[Any]:
+    """The app's routes with included routers flattened (FastAPI >= 0.16x keeps them as branches)."""
+    flatten: Callable[[Sequence[BaseRoute]], Iterable[Any]] = getattr(
+        fastapi.routing, "iter_route_contexts", iter
+    )
+    return flatten(list(routes))
 
 
 def http_problem_type(status: int) -> tuple[str, str]:
@@ -146,3 +282,6 @@ def install_problem_handlers(app: FastAPI) -> None:
     app.add_exception_handler(errors.VlpError, _vlp_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(sa_exc.DBAPIError, _database_error)
+    app.add_exception_handler(sa_exc.TimeoutError, _database_error)
+    app.add_exception_handler(RecursionError, _recursion_error)

@@ -1,27 +1,18 @@
-"""Mount every feature router under /v1, each error documented as a problem+json response."""
+"""Mount every feature router under /v1.
+
+The error responses of each operation (problem+json, per status) are declared from the routes by
+:mod:`app.api.openapi` when the OpenAPI document is built, not here.
+"""
 
 from __future__ import annotations
-
-from typing import Any
 
 from fastapi import APIRouter
 
 from app.api.routes import cameras, controllers, fixes, leds, navigation, venues
-from app.api.schemas.common import Problem
-
-_PROBLEM = {"model": Problem, "content": {"application/problem+json": {}}}
-PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
-    401: {"description": "Missing or invalid API key", **_PROBLEM},
-    403: {"description": "The key's role may not do this", **_PROBLEM},
-    404: {"description": "Unknown id", **_PROBLEM},
-    409: {"description": "Conflicts with stored data (duplicate name or beacon …)", **_PROBLEM},
-    413: {"description": "Body over the size limit", **_PROBLEM},
-    422: {"description": "Invalid input", **_PROBLEM},
-}
 
 
 def build_api_router() -> APIRouter:
-    api = APIRouter(prefix="/v1", responses=PROBLEM_RESPONSES)
+    api = APIRouter(prefix="/v1")
     api.include_router(venues.router)
     api.include_router(leds.router)
     api.include_router(controllers.router)

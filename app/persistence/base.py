@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from datetime import UTC, datetime
 
-from sqlalchemy import DateTime, MetaData
+from sqlalchemy import BigInteger, DateTime, Integer, MetaData
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
@@ -15,6 +15,16 @@ NAMING_CONVENTION = {
     "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
     "pk": "pk_%(table_name)s",
 }
+
+
+#: the largest id a record can have: the top of a signed 64-bit integer (the API refuses larger ids, 422)
+MAX_RECORD_ID = 2**63 - 1
+
+#: the column type of every primary key and every foreign key: a signed 64-bit ``BIGINT`` (PostgreSQL
+#: ``bigserial`` for primary keys). On SQLite it stays ``INTEGER``, which stores 64-bit values there too
+#: and is the only type SQLite makes an auto-incrementing primary key (``INTEGER PRIMARY KEY`` aliases the
+#: rowid; a ``BIGINT PRIMARY KEY`` would not).
+RecordIdType = BigInteger().with_variant(Integer(), "sqlite")
 
 
 def utc_now() -> datetime:

@@ -24,7 +24,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import Mapped, column_property, mapped_column, relationship
 
-from app.persistence.base import Base, TimestampMixin, UtcDateTime
+from app.persistence.base import Base, RecordIdType, TimestampMixin, UtcDateTime
 
 
 class Venue(TimestampMixin, Base):
@@ -36,7 +36,7 @@ class Venue(TimestampMixin, Base):
 
     __tablename__ = "venue"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(RecordIdType, primary_key=True)
     name: Mapped[str] = mapped_column(String(200), unique=True)
     description: Mapped[str] = mapped_column(Text, default="")
     size_x_m: Mapped[float] = mapped_column(Float)
@@ -69,7 +69,7 @@ class Controller(TimestampMixin, Base):
 
     __tablename__ = "controller"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(RecordIdType, primary_key=True)
     name: Mapped[str] = mapped_column(String(200), unique=True)
     address: Mapped[str] = mapped_column(String(500))
     settings: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
@@ -86,8 +86,10 @@ class Led(TimestampMixin, Base):
 
     __tablename__ = "led"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    venue_id: Mapped[int] = mapped_column(ForeignKey("venue.id", ondelete="CASCADE"), index=True)
+    id: Mapped[int] = mapped_column(RecordIdType, primary_key=True)
+    venue_id: Mapped[int] = mapped_column(
+        RecordIdType, ForeignKey("venue.id", ondelete="CASCADE"), index=True
+    )
     label: Mapped[str] = mapped_column(String(100), default="")
     x_m: Mapped[float] = mapped_column(Float)
     y_m: Mapped[float] = mapped_column(Float)
@@ -110,7 +112,7 @@ class Led(TimestampMixin, Base):
     cdma_code_index: Mapped[int | None] = mapped_column(Integer, nullable=True)
     # provisioning --------------------------------------------------------------------------
     controller_id: Mapped[int | None] = mapped_column(
-        ForeignKey("controller.id", ondelete="SET NULL"), nullable=True, index=True
+        RecordIdType, ForeignKey("controller.id", ondelete="SET NULL"), nullable=True, index=True
     )
     channel: Mapped[int | None] = mapped_column(Integer, nullable=True)
 
@@ -164,7 +166,7 @@ class CameraProfile(TimestampMixin, Base):
 
     __tablename__ = "camera_profile"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(RecordIdType, primary_key=True)
     name: Mapped[str] = mapped_column(String(200), unique=True)
     width_px: Mapped[int] = mapped_column(Integer)
     height_px: Mapped[int] = mapped_column(Integer)
@@ -188,10 +190,14 @@ class StereoRig(TimestampMixin, Base):
 
     __tablename__ = "stereo_rig"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(RecordIdType, primary_key=True)
     name: Mapped[str] = mapped_column(String(200), unique=True)
-    left_camera_id: Mapped[int] = mapped_column(ForeignKey("camera_profile.id", ondelete="RESTRICT"))
-    right_camera_id: Mapped[int] = mapped_column(ForeignKey("camera_profile.id", ondelete="RESTRICT"))
+    left_camera_id: Mapped[int] = mapped_column(
+        RecordIdType, ForeignKey("camera_profile.id", ondelete="RESTRICT")
+    )
+    right_camera_id: Mapped[int] = mapped_column(
+        RecordIdType, ForeignKey("camera_profile.id", ondelete="RESTRICT")
+    )
     #: rotation and translation taking left-camera coordinates to right-camera coordinates (OpenCV R, T)
     R_right_left: Mapped[list[list[float]]] = mapped_column(JSON)
     t_right_left_m: Mapped[list[float]] = mapped_column(JSON)
@@ -207,8 +213,10 @@ class PathGraph(TimestampMixin, Base):
 
     __tablename__ = "path_graph"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    venue_id: Mapped[int] = mapped_column(ForeignKey("venue.id", ondelete="CASCADE"), unique=True)
+    id: Mapped[int] = mapped_column(RecordIdType, primary_key=True)
+    venue_id: Mapped[int] = mapped_column(
+        RecordIdType, ForeignKey("venue.id", ondelete="CASCADE"), unique=True
+    )
     #: "uploaded" or "led_grid"
     source: Mapped[str] = mapped_column(String(32), default="uploaded")
 
@@ -224,8 +232,10 @@ class PathGraph(TimestampMixin, Base):
 class PathNode(Base):
     __tablename__ = "path_node"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    graph_id: Mapped[int] = mapped_column(ForeignKey("path_graph.id", ondelete="CASCADE"), index=True)
+    id: Mapped[int] = mapped_column(RecordIdType, primary_key=True)
+    graph_id: Mapped[int] = mapped_column(
+        RecordIdType, ForeignKey("path_graph.id", ondelete="CASCADE"), index=True
+    )
     #: the client's name for the node, unique within the graph
     key: Mapped[str] = mapped_column(String(100))
     x_m: Mapped[float] = mapped_column(Float)
@@ -237,8 +247,10 @@ class PathNode(Base):
 class PathEdge(Base):
     __tablename__ = "path_edge"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    graph_id: Mapped[int] = mapped_column(ForeignKey("path_graph.id", ondelete="CASCADE"), index=True)
+    id: Mapped[int] = mapped_column(RecordIdType, primary_key=True)
+    graph_id: Mapped[int] = mapped_column(
+        RecordIdType, ForeignKey("path_graph.id", ondelete="CASCADE"), index=True
+    )
     from_key: Mapped[str] = mapped_column(String(100))
     to_key: Mapped[str] = mapped_column(String(100))
     one_way: Mapped[bool] = mapped_column(Boolean, default=False)
@@ -249,7 +261,7 @@ class ApiKey(Base):
 
     __tablename__ = "api_key"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(RecordIdType, primary_key=True)
     name: Mapped[str] = mapped_column(String(200))
     role: Mapped[str] = mapped_column(String(16))
     #: the first characters of the key, shown in listings so a key can be recognised

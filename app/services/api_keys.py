@@ -10,12 +10,13 @@ from __future__ import annotations
 import hashlib
 import hmac
 import secrets
+from collections.abc import Iterable
 from typing import Literal
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.errors import InvalidInput, NotFound
+from app.errors import Forbidden, InvalidInput, NotFound, Unauthenticated
 from app.persistence.base import utc_now
 from app.persistence.models import ApiKey
 
@@ -58,6 +59,48 @@ def authenticate(session: Session, key: str) -> ApiKey | None:
     if row is None or row.revoked_at is not None or not hmac.compare_digest(row.key_hash, digest):
         return None
     return row
+
+
+def check_grant(row: ApiKey | None, role: str) -> ApiKey:
+    """``row`` if it is an active key whose role grants ``role``.
+
+    Raises
+    ------
+    Unauthenticated
+        ``row`` is None: the key presented is unknown or revoked.
+    Forbidden
+        The key's role does not grant ``role`` (admin ⊇ device ⊇ viewer).
+    """
+    if row is None:
+        raise Unauthenticated("the API key is unknown or has been revoked")
+    if row.role not in GRANTS[role]:
+        raise Forbidden(f"this needs a key with role {role!r} (or higher); yours is {row.role!r}")
+    return row
+
+
+def authorize(session: Session, key: str | None, role: str) -> ApiKey:
+    """The active key ``key`` if its role grants ``role``; the one check behind every protected route.
+
+    Raises
+    ------
+    Unauthenticated
+        No key was presented, or it is unknown or revoked.
+    Forbidden
+        The key is valid but its role does not grant ``role``.
+    """
+    return check_grant(authenticate(session, require_key(key)), role)
+
+
+def require_key(key: str | None) -> str:
+    """``key`` if one was presented; Unauthenticated when it is missing or empty."""
+    if not key:
+        raise Unauthenticated("send an API key in the X-API-Key header (or as Authorization: Bearer <key>)")
+    return key
+
+
+def strictest_role(roles: Iterable[str]) -> str | None:
+    """The role that grants least of ``roles`` (the one a request needing all of them must hold)."""
+    return min(roles, key=lambda role: len(GRANTS[role]), default=None)
 
 
 def list_keys(session: Session) -> list[ApiKey]:

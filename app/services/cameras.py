@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 
 from app.errors import Conflict, InvalidInput
 from app.persistence.models import CameraProfile, StereoRig
-from app.persistence.queries import ResultPage, get_or_404, paginate
+from app.persistence.queries import ResultPage, get_or_404, lock_row, not_found, paginate
 from app.services.unique_names import create_named, delete_row, update_named
 
 
@@ -38,8 +38,11 @@ def _principal_point_inside(profile: CameraProfile) -> None:
 
 
 def delete_camera_profile(session: Session, profile_id: int) -> None:
-    """Delete a profile no stereo rig uses (409 otherwise)."""
-    profile = get_camera_profile(session, profile_id)
+    """Delete a profile no stereo rig uses (409 otherwise; the profile is locked while rigs are counted)."""
+    get_camera_profile(session, profile_id)
+    if not lock_row(session, CameraProfile, profile_id):
+        session.rollback()
+        raise not_found(CameraProfile, profile_id)
     rigs = list(
         session.scalars(
             select(StereoRig.id).where(
@@ -48,8 +51,9 @@ def delete_camera_profile(session: Session, profile_id: int) -> None:
         )
     )
     if rigs:
+        session.rollback()
         raise Conflict(f"camera profile {profile_id} is part of stereo rig(s) {rigs}; delete those first")
-    delete_row(session, profile)
+    delete_row(session, CameraProfile, profile_id, "camera profile")
 
 
 def get_stereo_rig(session: Session, rig_id: int) -> StereoRig:
@@ -76,7 +80,7 @@ def update_stereo_rig(session: Session, rig_id: int, changes: Mapping[str, Any])
 
 
 def delete_stereo_rig(session: Session, rig_id: int) -> None:
-    delete_row(session, get_stereo_rig(session, rig_id))
+    delete_row(session, StereoRig, rig_id, "stereo rig")
 
 
 def _cameras_exist(session: Session, left_id: int, right_id: int) -> None:

@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 
 from app.errors import Conflict
 from app.persistence.models import Controller, Led
-from app.persistence.queries import ResultPage, get_or_404, paginate
+from app.persistence.queries import ResultPage, get_or_404, lock_row, not_found, paginate
 from app.services.unique_names import create_named, delete_row, update_named
 
 
@@ -31,12 +31,21 @@ def update_controller(session: Session, controller_id: int, changes: Mapping[str
 
 
 def delete_controller(session: Session, controller_id: int) -> None:
-    """Delete a controller no LED uses (409 otherwise)."""
-    controller = get_controller(session, controller_id)
+    """Delete a controller no LED uses (409 otherwise).
+
+    The controller is locked before its LEDs are counted, so an LED assigned to it concurrently is
+    either counted (409) or refused (the controller is gone); it never silently loses its controller to
+    the foreign key's ``ON DELETE SET NULL`` behind its venue's map version.
+    """
+    get_controller(session, controller_id)
+    if not lock_row(session, Controller, controller_id):
+        session.rollback()
+        raise not_found(Controller, controller_id)
     wired = session.scalar(select(func.count(Led.id)).where(Led.controller_id == controller_id)) or 0
     if wired:
+        session.rollback()
         raise Conflict(
             f"controller {controller_id} still drives {wired} LED(s); reassign them (PATCH controller_id) first",
             led_count=wired,
         )
-    delete_row(session, controller)
+    delete_row(session, Controller, controller_id, "controller")

@@ -10,7 +10,10 @@ given)::
 
 Required: the columns a new LED must give (x_m, y_m, z_m, diameter_m, beacon_value), except
 ``beacon_scheme``, which defaults to the venue's default scheme. ``facing_*`` default to (0, 0, -1).
-Each cell is read as its column's type (float, int or text), also taken from the model.
+Each cell is read as its column's type (float, int or text), also taken from the model. Spaces and
+tabs around a cell are padding; inside a cell (or a column name) a control character, line break or
+bidirectional control is an error naming its line and column (:mod:`app.services.text_rules`). Lines
+may end in LF, CR LF or a bare CR.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -30,6 +34,7 @@ from app.persistence.models import (
     led_column_type,
 )
 from app.services.leds import check_map_size
+from app.services.text_rules import character_problem
 
 COLUMNS = LED_FIELD_COLUMNS
 FLOAT_COLUMNS = tuple(c for c in COLUMNS if led_column_type(c) is float)
@@ -41,6 +46,10 @@ REQUIRED = tuple(c for c in COLUMNS if led_column_required(c) and c not in VENUE
 #: the nested API fields that the CSV spreads over several columns (``beacon_*``, ``facing_*``)
 NESTED_PREFIXES = ("beacon_", "facing_")
 FACING_COLUMNS = tuple(c for c in COLUMNS if c.startswith("facing_"))
+#: a line end as the csv reader knows them: CR LF, LF or a bare CR
+_LINE_END = re.compile(r"\r\n|\r|\n")
+#: what may pad a cell (or a column name) and is not part of it: spaces and tabs
+_PADDING = " \t"
 
 
 def parse_led_csv(
@@ -60,21 +69,33 @@ def parse_led_csv(
     if not text.strip():
         raise InvalidInput("the CSV body is empty; expected a header line and one line per LED")
     # Only the delimiter is guessed (from the header line); quoting stays standard RFC 4180, since
-    # csv.Sniffer's quoting guesses mangle cells such as a lone '"'.
-    header_line = text.split("\n", 1)[0]
+    # csv.Sniffer's quoting guesses mangle cells such as a lone '"'. newline="" hands the reader the
+    # line ends as they are, so LF, CR LF and a bare CR all end a line (and may sit in a quoted cell).
+    header_line = _LINE_END.split(text, maxsplit=1)[0]
     delimiter = max(",;\t", key=header_line.count)
-    reader = csv.DictReader(io.StringIO(text), dialect=csv.excel, delimiter=delimiter)
-    header = [h.strip() for h in (reader.fieldnames or [])]
+    reader = csv.DictReader(io.StringIO(text, newline=""), dialect=csv.excel, delimiter=delimiter)
+    try:
+        raw_header = list(reader.fieldnames or [])
+    except csv.Error as error:
+        raise InvalidInput(f"unreadable CSV header (line 1): {error}",
+                           errors=[{"line": 1, "message": str(error)}]) from error  # fmt: skip
+    bad_names = [(h, p) for h in raw_header if (p := character_problem(h.strip(_PADDING))) is not None]
+    if bad_names:
+        raise InvalidInput(
+            f"bad CSV header: column name {bad_names[0][0]!r} {bad_names[0][1]}",
+            errors=[{"line": 1, "message": f"column name {h!r} {problem}"} for h, problem in bad_names],
+        )
+    header = [h.strip() for h in raw_header]
     repeated = sorted({h for h in header if header.count(h) > 1})
     if repeated:
-        raise InvalidInput(f"bad CSV header: column(s) {', '.join(repeated)} appear more than once",
-                           errors=[{"line": 1, "message": f"repeated column {h}"} for h in repeated])  # fmt: skip
+        raise InvalidInput(f"bad CSV header: column(s) {', '.join(map(repr, repeated))} appear more than once",
+                           errors=[{"line": 1, "message": f"repeated column {h!r}"} for h in repeated])  # fmt: skip
     unknown = [h for h in header if h not in COLUMNS]
     missing = [c for c in REQUIRED if c not in header]
     if unknown or missing:
         parts = []
         if unknown:
-            parts.append(f"unknown column(s) {', '.join(unknown)}")
+            parts.append(f"unknown column(s) {', '.join(map(repr, unknown))}")
         if missing:
             parts.append(f"missing required column(s) {', '.join(missing)}")
         raise InvalidInput(
@@ -113,6 +134,9 @@ def _parse_record(
     errors: list[dict[str, Any]] = []
     values: dict[str, Any] = {}
     for column, raw in record.items():
+        if raw and (problem := character_problem(raw.strip(_PADDING))) is not None:
+            errors.append({"line": line, "column": column, "message": problem})
+            continue
         cell = (raw or "").strip()
         if cell == "":
             if column in REQUIRED:

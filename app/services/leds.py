@@ -1,9 +1,11 @@
 """LED-map use cases: one LED at a time, or the whole map replaced atomically.
 
-Every write checks the LED against its venue (inside the box, beacon unique, CDMA code unique,
-controller exists, controller channel unique, the venue's LED limit) before anything is stored, and
-bumps the venue's map version through :func:`app.services.venues.claim_map_version`, which also
-evaluates the request's If-Match / If-None-Match.
+Every write locks the venue's map first (:func:`app.services.venues.locked_map`, which also evaluates
+the request's If-Match / If-None-Match), then reads the current LEDs, checks the change against them
+(inside the box, beacon unique, CDMA code unique, controller exists, controller channel unique, the
+venue's LED limit) and only then bumps the map version and writes, in the same transaction. A write
+that changes nothing keeps the version, but its preconditions are evaluated all the same: a stale
+If-Match is 412 for it too.
 """
 
 from __future__ import annotations
@@ -11,14 +13,20 @@ from __future__ import annotations
 from collections.abc import Collection, Mapping, Sequence
 from typing import Any
 
-from sqlalchemy import delete, func, select
+from sqlalchemy import delete, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.errors import Conflict, InvalidInput
 from app.persistence.models import LED_FIELD_COLUMNS, Controller, Led, Venue, led_column_default
-from app.persistence.queries import get_or_404
-from app.services.venues import IfMatch, claim_map_version, get_venue, led_inside_venue
+from app.persistence.queries import get_or_404, not_found
+from app.services.venues import (
+    IfMatch,
+    bump_map_version,
+    led_inside_venue,
+    locked_map,
+    read_one_version,
+)
 
 LedFields = Mapping[str, Any]
 
@@ -27,13 +35,29 @@ LED_LIMIT_SETTING = "VLP_MAX_LEDS_PER_VENUE"
 
 
 def get_led_map(session: Session, venue_id: int) -> tuple[Venue, list[Led]]:
-    venue = get_venue(session, venue_id)
-    leds = list(session.scalars(select(Led).where(Led.venue_id == venue_id).order_by(Led.id)))
-    return venue, leds
+    """The venue and its LEDs (by id), read at one map version: the one on the returned venue."""
+    return read_one_version(session, venue_id, lambda venue: _stored_leds(session, venue_id))
 
 
-def get_led(session: Session, venue_id: int, led_id: int) -> Led:
-    return get_or_404(session, Led, led_id, what="LED", venue_id=venue_id)
+def get_led(session: Session, venue_id: int, led_id: int, *, fresh: bool = False) -> Led:
+    """One LED of a venue (404 if unknown there); ``fresh`` re-reads it even if the session has it."""
+    return get_or_404(session, Led, led_id, what="LED", venue_id=venue_id, populate_existing=fresh)
+
+
+def read_led(session: Session, venue_id: int, led_id: int) -> tuple[Led, int]:
+    """One LED and the map version it belongs to (the version its ETag names)."""
+    venue, led = read_one_version(
+        session, venue_id, lambda venue: get_led(session, venue_id, led_id, fresh=True)
+    )
+    return led, venue.map_version
+
+
+def _stored_leds(session: Session, venue_id: int, *, without: int | None = None) -> list[Led]:
+    """The venue's LEDs as stored now (by id), optionally without LED ``without``."""
+    query = select(Led).where(Led.venue_id == venue_id)
+    if without is not None:
+        query = query.where(Led.id != without)
+    return list(session.scalars(query.order_by(Led.id).execution_options(populate_existing=True)))
 
 
 def check_map_size(
@@ -61,63 +85,73 @@ def create_led(
     conditions: IfMatch = None,
     *,
     max_leds: int | None = None,
-) -> Led:
-    """Add one LED; a venue already holding ``max_leds`` LEDs refuses it (409: its state conflicts)."""
-    venue = get_venue(session, venue_id)
-    row = _to_columns(venue, fields)
-    others = list(session.scalars(select(Led).where(Led.venue_id == venue_id)))
-    _check_map(session, venue, [row], existing=others)
-    claim_map_version(session, venue, conditions, required=False)
-    if max_leds is not None:
-        # counted after the claim: concurrent writers are serialised on the venue, so the count is exact
-        count = session.scalar(select(func.count(Led.id)).where(Led.venue_id == venue_id)) or 0
-        if count >= max_leds:
-            session.rollback()
+) -> tuple[Led, int]:
+    """Add one LED; returns it and the new map version.
+
+    A venue already holding ``max_leds`` LEDs refuses it (409: its state conflicts); the count is exact,
+    as writers of one venue run one after another.
+    """
+    row = _to_columns(fields)
+    with locked_map(session, venue_id, conditions) as venue:
+        others = _stored_leds(session, venue_id)
+        _check_map(session, venue, [row], existing=others)
+        if max_leds is not None and len(others) >= max_leds:
             raise Conflict(
-                f"venue {venue_id} already holds {count} LEDs, the most a venue may hold "
+                f"venue {venue_id} already holds {len(others)} LEDs, the most a venue may hold "
                 f"(the {LED_LIMIT_SETTING} limit of {max_leds}); delete one first",
                 max_leds_per_venue=max_leds,
             )
-    led = Led(venue_id=venue_id, **row)
-    session.add(led)
-    _commit(session)
-    session.refresh(led)
-    return led
+        version = bump_map_version(session, venue)
+        led = Led(venue_id=venue_id, **row)
+        session.add(led)
+        _commit(session)
+    return led, version
 
 
 def update_led(
     session: Session, venue_id: int, led_id: int, changes: LedFields, conditions: IfMatch = None
-) -> Led:
-    venue = get_venue(session, venue_id)
-    led = get_led(session, venue_id, led_id)
-    merged = {column: getattr(led, column) for column in LED_FIELD_COLUMNS}
-    merged.update(_to_columns(venue, changes, partial=True))
-    if merged["lambertian_order"] is not None and merged["half_power_angle_deg"] is not None:
-        # a PATCH that sets one of the two clears the other, so the LED keeps a single specification
-        if "lambertian_order" in changes:
-            merged["half_power_angle_deg"] = None
-        else:
-            merged["lambertian_order"] = None
-    if merged["channel"] is not None and merged["controller_id"] is None:
-        raise InvalidInput("channel needs a controller_id (set both, or clear the channel too)")
-    if all(getattr(led, column) == value for column, value in merged.items()):
-        return led  # nothing changes: keep the map version (and everyone's ETag)
-    others = list(session.scalars(select(Led).where(Led.venue_id == venue_id, Led.id != led_id)))
-    _check_map(session, venue, [merged], existing=others, rewriting={led_id})
-    claim_map_version(session, venue, conditions, required=False)
-    for column, value in merged.items():
-        setattr(led, column, value)  # only the columns whose value differs are written
-    _commit(session)
-    session.refresh(led)
-    return led
+) -> tuple[Led, int]:
+    """Change one LED; returns it and the map version it is now at.
+
+    A change that leaves every field as it is writes nothing and keeps the map version (and so every
+    ETag) — once its preconditions held: a stale If-Match is 412 for it as for any write.
+    """
+    partial = _to_columns(changes, partial=True)
+    with locked_map(session, venue_id, conditions) as venue:
+        led = get_led(session, venue_id, led_id, fresh=True)
+        merged = {column: getattr(led, column) for column in LED_FIELD_COLUMNS}
+        merged.update(partial)
+        if merged["lambertian_order"] is not None and merged["half_power_angle_deg"] is not None:
+            # a PATCH that sets one of the two clears the other, so the LED keeps a single specification
+            if "lambertian_order" in changes:
+                merged["half_power_angle_deg"] = None
+            else:
+                merged["lambertian_order"] = None
+        if merged["channel"] is not None and merged["controller_id"] is None:
+            raise InvalidInput("channel needs a controller_id (set both, or clear the channel too)")
+        if all(getattr(led, column) == value for column, value in merged.items()):
+            session.commit()  # nothing changes: the lock's no-op rewrite ends, the version stays
+            return led, venue.map_version
+        others = _stored_leds(session, venue_id, without=led_id)
+        _check_map(session, venue, [merged], existing=others, rewriting={led_id})
+        version = bump_map_version(session, venue)
+        for column, value in merged.items():
+            setattr(led, column, value)  # only the columns whose value differs are written
+        _commit(session)
+    return led, version
 
 
-def delete_led(session: Session, venue_id: int, led_id: int, conditions: IfMatch = None) -> None:
-    venue = get_venue(session, venue_id)
-    led = get_led(session, venue_id, led_id)
-    claim_map_version(session, venue, conditions, required=False)
-    session.delete(led)
-    session.commit()
+def delete_led(session: Session, venue_id: int, led_id: int, conditions: IfMatch = None) -> int:
+    """Remove one LED (404 if it is not in the venue, also when deleted meanwhile); returns the new version."""
+    with locked_map(session, venue_id, conditions) as venue:
+        deleted = session.execute(
+            delete(Led).where(Led.id == led_id, Led.venue_id == venue_id).returning(Led.id)
+        ).scalar_one_or_none()
+        if deleted is None:
+            raise not_found(Led, led_id, what="LED", venue_id=venue_id)
+        version = bump_map_version(session, venue)
+        session.commit()
+    return version
 
 
 def replace_led_map(
@@ -130,25 +164,27 @@ def replace_led_map(
 ) -> tuple[Venue, list[Led]]:
     """Replace all LEDs of a venue in one transaction; nothing changes if any LED is rejected.
 
-    ``conditions`` must carry an If-Match (428 without one; ``"*"`` overwrites whatever is stored). A map longer than
-    ``max_leds`` is refused (422).
+    ``conditions`` must carry an If-Match (428 without one; ``"*"`` overwrites whatever is stored). A map
+    longer than ``max_leds`` is refused (422). Returns the venue (at its new map version) and the LEDs
+    stored.
     """
-    venue = get_venue(session, venue_id)
     check_map_size(len(leds), max_leds, venue_id=venue_id)
-    rows = [_to_columns(venue, fields) for fields in leds]
-    current_ids = set(session.scalars(select(Led.id).where(Led.venue_id == venue_id)))
-    _check_map(session, venue, rows, existing=[], rewriting=current_ids)
-    claim_map_version(session, venue, conditions, required=True)
-    session.execute(delete(Led).where(Led.venue_id == venue_id))
-    session.add_all([Led(venue_id=venue_id, **row) for row in rows])
-    _commit(session)
-    return get_led_map(session, venue_id)
+    rows = [_to_columns(fields) for fields in leds]
+    with locked_map(session, venue_id, conditions, required=True) as venue:
+        current_ids = set(session.scalars(select(Led.id).where(Led.venue_id == venue_id)))
+        _check_map(session, venue, rows, existing=[], rewriting=current_ids)
+        bump_map_version(session, venue)
+        session.execute(delete(Led).where(Led.venue_id == venue_id))
+        stored = [Led(venue_id=venue_id, **row) for row in rows]
+        session.add_all(stored)
+        _commit(session)
+    return venue, sorted(stored, key=lambda led: led.id)
 
 
 # --- validation ------------------------------------------------------------------------------
 
 
-def _to_columns(venue: Venue, fields: LedFields, *, partial: bool = False) -> dict[str, Any]:
+def _to_columns(fields: LedFields, *, partial: bool = False) -> dict[str, Any]:
     """Flatten the API's LED fields (nested beacon, facing vector) into model columns.
 
     Unless ``partial``, every column of :data:`~app.persistence.models.LED_FIELD_COLUMNS` is present,

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from threading import Lock
 from typing import Any, Literal
 
-from sqlalchemy import select
+from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
 from app.algorithms.navigation import (
@@ -25,7 +25,14 @@ from app.algorithms.navigation import (
 from app.errors import InvalidInput, NotFound
 from app.persistence import models
 from app.persistence.queries import get_or_404
-from app.services.venues import IfMatch, claim_map_version, get_venue, led_inside_venue
+from app.services.venues import (
+    IfMatch,
+    bump_map_version,
+    get_venue,
+    led_inside_venue,
+    locked_map,
+    read_one_version,
+)
 
 Planner = Literal["graph", "grid"]
 
@@ -42,23 +49,38 @@ class StoredGraph:
     revision: tuple[int, str] = (0, "")
 
 
-def _graph_from_row(row: models.PathGraph) -> PathGraph:
-    return PathGraph(
-        nodes={node.key: (node.x_m, node.y_m) for node in row.nodes},
-        edges=tuple(Edge(edge.from_key, edge.to_key, edge.one_way) for edge in row.edges),
-    )
-
-
 def get_path_graph(session: Session, venue_id: int) -> StoredGraph:
-    venue = get_venue(session, venue_id)
-    row = session.scalar(select(models.PathGraph).where(models.PathGraph.venue_id == venue_id))
-    if row is None:
+    """The venue's path graph, read at one map version (404 if the venue has none)."""
+    _, stored = read_one_version(session, venue_id, lambda venue: _stored_graph(session, venue))
+    if stored is None:
         raise NotFound(
             f"venue {venue_id} has no path graph yet: PUT one, or POST …/paths/generate to build it from the LED grid"
         )
-    graph = _graph_from_row(row)
+    return stored
+
+
+def _stored_graph(session: Session, venue: models.Venue) -> StoredGraph | None:
+    """The path graph stored now (rows read fresh, in three statements), or None."""
+    fresh = {"populate_existing": True}
+    row = session.scalar(
+        select(models.PathGraph).where(models.PathGraph.venue_id == venue.id).execution_options(**fresh)
+    )
+    if row is None:
+        return None
+    nodes = session.scalars(
+        select(models.PathNode).where(models.PathNode.graph_id == row.id).order_by(models.PathNode.id)
+        .execution_options(**fresh)
+    )  # fmt: skip
+    edges = session.scalars(
+        select(models.PathEdge).where(models.PathEdge.graph_id == row.id).order_by(models.PathEdge.id)
+        .execution_options(**fresh)
+    )  # fmt: skip
+    graph = PathGraph(
+        nodes={node.key: (node.x_m, node.y_m) for node in nodes},
+        edges=tuple(Edge(edge.from_key, edge.to_key, edge.one_way) for edge in edges),
+    )
     report = validate_graph(graph, size_x_m=venue.size_x_m, size_y_m=venue.size_y_m)
-    return StoredGraph(venue_id, venue.map_version, row.source, graph, report.warnings, report.components,
+    return StoredGraph(venue.id, venue.map_version, row.source, graph, report.warnings, report.components,
                        (row.id, row.created_at.isoformat()))  # fmt: skip
 
 
@@ -72,13 +94,25 @@ def put_path_graph(
     source: str = "uploaded",
 ) -> StoredGraph:
     """Validate and store a venue's path graph, replacing any previous one (bumps the map version)."""
-    venue = get_venue(session, venue_id)
+    graph = _parse_graph(nodes, edges)
+    with locked_map(session, venue_id, conditions) as venue:
+        return _store_graph(session, venue, graph, source)
+
+
+def generate_from_led_grid(session: Session, venue_id: int, conditions: IfMatch = None) -> StoredGraph:
+    """Paper A's safe paths: the grid lines through the venue's LEDs, between the outer ones."""
+    with locked_map(session, venue_id, conditions) as venue:
+        xs, ys = _led_grid_lines(venue, _stored_led_positions(session, venue_id))
+        return _store_graph(session, venue, grid_graph(xs, ys), "led_grid")
+
+
+def _parse_graph(nodes: Sequence[Mapping[str, Any]], edges: Sequence[Mapping[str, Any]]) -> PathGraph:
     keys = [str(n["key"]) for n in nodes]
     if len(set(keys)) != len(keys):
         duplicates = sorted({k for k in keys if keys.count(k) > 1})
         raise InvalidInput(f"node keys must be unique; repeated: {', '.join(duplicates[:10])}")
     try:
-        graph = PathGraph(
+        return PathGraph(
             nodes={str(n["key"]): (float(n["x_m"]), float(n["y_m"])) for n in nodes},
             edges=tuple(
                 Edge(str(e["from_key"]), str(e["to_key"]), bool(e.get("one_way", False))) for e in edges
@@ -86,43 +120,42 @@ def put_path_graph(
         )
     except ValueError as error:
         raise InvalidInput(f"bad path graph: {error}") from error
+
+
+def _store_graph(session: Session, venue: models.Venue, graph: PathGraph, source: str) -> StoredGraph:
+    """Check ``graph`` against the (locked) venue, replace its stored graph, bump the version, commit."""
     report = validate_graph(graph, size_x_m=venue.size_x_m, size_y_m=venue.size_y_m)
     if report.errors:
         raise InvalidInput(
             f"{len(report.errors)} problem(s) in the path graph: " + "; ".join(report.errors[:5]),
             errors=[{"message": m} for m in report.errors],
         )
-    claim_map_version(session, venue, conditions, required=False)
-    old = session.scalar(select(models.PathGraph).where(models.PathGraph.venue_id == venue_id))
-    if old is not None:
-        session.delete(old)
-        session.flush()
-    row = models.PathGraph(venue_id=venue_id, source=source)
+    version = bump_map_version(session, venue)
+    # nodes and edges go with their graph (ON DELETE CASCADE)
+    session.execute(delete(models.PathGraph).where(models.PathGraph.venue_id == venue.id))
+    row = models.PathGraph(venue_id=venue.id, source=source)
     row.nodes = [models.PathNode(key=k, x_m=x, y_m=y) for k, (x, y) in graph.nodes.items()]
     row.edges = [
         models.PathEdge(from_key=e.from_key, to_key=e.to_key, one_way=e.one_way) for e in graph.edges
     ]
     session.add(row)
     session.commit()
-    return StoredGraph(venue_id, venue.map_version, source, graph, report.warnings, report.components,
+    return StoredGraph(venue.id, version, source, graph, report.warnings, report.components,
                        (row.id, row.created_at.isoformat()))  # fmt: skip
 
 
-def generate_from_led_grid(session: Session, venue_id: int, conditions: IfMatch = None) -> StoredGraph:
-    """Paper A's safe paths: the grid lines through the venue's LEDs, between the outer ones."""
-    venue = get_venue(session, venue_id)
-    xs, ys = _led_grid_lines(venue)
-    graph = grid_graph(xs, ys)
-    nodes = [{"key": k, "x_m": x, "y_m": y} for k, (x, y) in graph.nodes.items()]
-    edges = [{"from_key": e.from_key, "to_key": e.to_key, "one_way": e.one_way} for e in graph.edges]
-    return put_path_graph(session, venue_id, nodes, edges, conditions, source="led_grid")
+def _stored_led_positions(session: Session, venue_id: int) -> list[tuple[float, float]]:
+    rows = session.execute(select(models.Led.x_m, models.Led.y_m).where(models.Led.venue_id == venue_id))
+    return [(x, y) for x, y in rows]
 
 
-def _led_grid_lines(venue: models.Venue) -> tuple[list[float], list[float]]:
-    if len(venue.leds) < 4:
-        raise InvalidInput(f"venue {venue.id} has {len(venue.leds)} LED(s); a grid needs at least 2 × 2")
+def _led_grid_lines(
+    venue: models.Venue, positions: Sequence[tuple[float, float]]
+) -> tuple[list[float], list[float]]:
+    if len(positions) < 4:
+        raise InvalidInput(f"venue {venue.id} has {len(positions)} LED(s); a grid needs at least 2 × 2")
     try:
-        xs, ys = grid_lines_from_leds([(led.x_m, led.y_m) for led in venue.leds])
+        xs, ys = grid_lines_from_leds(list(positions))
     except ValueError as error:
         raise InvalidInput(f"the LEDs of venue {venue.id} do not form a grid: {error}") from error
     return list(xs), list(ys)
@@ -182,7 +215,7 @@ def plan_route(
     if planner == "grid":
         if target_xy is None:
             raise InvalidInput("the grid planner routes to LEDs or points, not to node keys")
-        xs, ys = _led_grid_lines(venue)
+        xs, ys = _led_grid_lines(venue, [(led.x_m, led.y_m) for led in venue.leds])
         route = plan_grid(
             start_xy, target_xy, xs, ys, size_x_m=venue.size_x_m, size_y_m=venue.size_y_m,
             y_axis_azimuth_deg=venue.y_axis_azimuth_deg,

@@ -103,57 +103,99 @@ def calibrate_venue(
     apply: bool = True,
     if_match: IfMatch = None,
 ) -> CalibrationOutcome:
-    """Fit K and m per LED from survey points; store them in the LED map when ``apply`` and all fit."""
+    """Fit K and m per LED from survey points; store them in the LED map when ``apply`` and all fit.
+
+    A survey point outside the venue box, or one that measures an LED twice, is refused (422) before
+    anything is fitted. An LED whose stored position or facing cannot be used (a zero facing) is not
+    fitted and says why; the fit is then not a success and nothing is stored. Every number reported is
+    finite (the fit turns overflow into a per-LED "numerical failure" reason).
+    """
     venue, leds = get_led_map(session, venue_id)
     if len(survey) < 3:
         raise InvalidInput("a calibration survey needs at least 3 points")
+    size = (venue.size_x_m, venue.size_y_m, venue.size_z_m)
+    for s, point in enumerate(survey):
+        if not all(
+            math.isfinite(v) and 0.0 <= v <= side for v, side in zip(point.position_m, size, strict=True)
+        ):
+            raise InvalidInput(
+                f"survey[{s}]: position {tuple(point.position_m)} m lies outside the venue "
+                f"(0–{size[0]:g} × 0–{size[1]:g} × 0–{size[2]:g} m)"
+            )
     index = {led.id: i for i, led in enumerate(leds)}
     by_beacon = {(led.beacon_scheme, led.beacon_value): led.id for led in leds}
     powers = np.full((len(survey), len(leds)), np.nan)
     for s, point in enumerate(survey):
+        seen: set[int] = set()
         for reading in point.readings:
             led_id = reading.led_id if reading.led_id is not None else by_beacon.get(reading.beacon)  # type: ignore[arg-type]
             if led_id not in index:
                 raise NotFound(
                     f"survey[{s}]: LED {reading.led_id or reading.beacon} is not in venue {venue_id}"
                 )
+            assert led_id is not None  # index holds only stored ids
+            if led_id in seen:
+                raise InvalidInput(f"survey[{s}]: LED {led_id} is measured twice at this point")
+            seen.add(led_id)
             powers[s, index[led_id]] = reading.power
     positions = np.array([p.position_m for p in survey], dtype=float)
     # only position and facing matter to the fit; K = 1 is a placeholder the fit replaces
-    emitters = [
-        LedEmitter(position_m=np.array([l.x_m, l.y_m, l.z_m]), normal=np.array(l.facing), gain_k=1.0)
-        for l in leds
-    ]
-    result = calibrate_leds(positions, powers, emitters, fov_deg=fov_deg)
+    led_reasons: dict[int, str] = {}
+    emitters: list[LedEmitter] = []
+    fitted: list[int] = []  # LED indices handed to the fit
+    for i, l in enumerate(leds):
+        try:
+            emitters.append(
+                LedEmitter(position_m=np.array([l.x_m, l.y_m, l.z_m]), normal=np.array(l.facing), gain_k=1.0)
+            )
+            fitted.append(i)
+        except ValueError as error:
+            led_reasons[i] = f"its stored position or facing cannot be used ({error})"
+    gain_k = np.full(len(leds), np.nan)
+    order_m = np.full(len(leds), np.nan)
+    rms_residual = np.full(len(leds), np.nan)
+    relative_rms = np.full(len(leds), np.nan)
+    points_used = np.zeros(len(leds), dtype=np.int64)
+    if emitters:
+        result = calibrate_leds(positions, powers[:, fitted], emitters, fov_deg=fov_deg)
+        for k, i in enumerate(fitted):
+            gain_k[i], order_m[i] = result.gain_k[k], result.order_m[k]
+            rms_residual[i], relative_rms[i] = result.rms_residual[k], result.relative_rms[k]
+            points_used[i] = result.points_used[k]
+            if k in result.led_reasons:
+                led_reasons[i] = result.led_reasons[k]
     per_led: list[LedCalibration] = []
-    led_reasons = {i: reason for i, reason in result.led_reasons.items()}
     for i in range(len(leds)):
-        order = float(result.order_m[i])
+        order = float(order_m[i])
         if i not in led_reasons and math.isfinite(order) and not 0.0 < order <= MAX_CALIBRATED_ORDER:
             led_reasons[i] = f"fitted Lambertian order {order:.3g} is outside (0, {MAX_CALIBRATED_ORDER:g}]"
-    all_ok = result.success and not led_reasons
+        numbers = (gain_k[i], order_m[i], rms_residual[i], relative_rms[i])
+        if i not in led_reasons and not all(math.isfinite(float(v)) for v in numbers):
+            led_reasons[i] = "numerical failure: the fit's gain, order or residuals are not finite"
+    all_ok = bool(leds) and not led_reasons
     for i, led in enumerate(leds):
-        ok = i not in led_reasons and math.isfinite(result.gain_k[i])
+        ok = i not in led_reasons
         per_led.append(
             LedCalibration(
                 led_id=led.id, calibrated=ok, reason=led_reasons.get(i),
-                gain_k=float(result.gain_k[i]) if ok else None, order_m=float(result.order_m[i]) if ok else None,
-                rms_residual=float(result.rms_residual[i]) if ok else None,
-                relative_rms=float(result.relative_rms[i]) if ok else None, points_used=int(result.points_used[i]),
+                gain_k=float(gain_k[i]) if ok else None, order_m=float(order_m[i]) if ok else None,
+                rms_residual=float(rms_residual[i]) if ok else None,
+                relative_rms=float(relative_rms[i]) if ok else None, points_used=int(points_used[i]),
             )
         )  # fmt: skip
     stored = False
     if apply and all_ok:
         claim_map_version(session, venue, if_match, required=False)
         for i, led in enumerate(leds):
-            led.calibrated_gain = float(result.gain_k[i])
-            led.calibrated_order = float(result.order_m[i])
+            led.calibrated_gain = float(gain_k[i])
+            led.calibrated_order = float(order_m[i])
         session.commit()
         stored = True
     reason = None
     if not all_ok:
         reason = (
-            "; ".join(f"LED {leds[i].id}: {why}" for i, why in sorted(led_reasons.items())) or result.reason
+            "; ".join(f"LED {leds[i].id}: {why}" for i, why in sorted(led_reasons.items()))
+            or "the venue has no LED to calibrate"
         )
     return CalibrationOutcome(
         venue_id=venue_id, map_version=venue.map_version, success=all_ok, reason=reason, stored=stored,

@@ -9,11 +9,14 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
-from sqlalchemy import select
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy import delete, inspect, select
+from sqlalchemy.exc import IntegrityError, InvalidRequestError
 from sqlalchemy.orm import Session
+from sqlalchemy.orm.exc import StaleDataError
 
-from app.errors import Conflict
+from app.errors import Conflict, NotFound
+from app.persistence.base import Base
+from app.persistence.queries import not_found
 
 R = TypeVar("R")
 
@@ -51,7 +54,7 @@ def create_named(
     row = model(**fields)
     session.add(row)
     commit_named(session, what, fields["name"])
-    session.refresh(row)
+    reload_or_404(session, row, what)
     return row
 
 
@@ -68,6 +71,7 @@ def update_named(
     ``check`` sees the changed record before the commit; when it raises, the change is rolled back and
     nothing is stored.
     """
+    row_id = row.id  # type: ignore[attr-defined]
     name = changes.get("name")
     if name is not None and name != row.name:  # type: ignore[attr-defined]
         ensure_name_free(session, type(row), name, what)
@@ -79,12 +83,44 @@ def update_named(
         except Exception:
             session.rollback()
             raise
-    commit_named(session, what, row.name)  # type: ignore[attr-defined]
-    session.refresh(row)
+    try:
+        commit_named(session, what, row.name)  # type: ignore[attr-defined]
+    except StaleDataError as error:  # the UPDATE matched no row: deleted by a concurrent request
+        session.rollback()
+        raise NotFound(f"{what} {row_id} does not exist (it was deleted meanwhile)") from error
+    reload_or_404(session, row, what)
     return row
 
 
-def delete_row(session: Session, row: object) -> None:
-    """Delete a record (cascades follow the model) and commit."""
-    session.delete(row)
-    session.commit()
+def reload_or_404(session: Session, row: object, what: str) -> None:
+    """Re-read a row just committed (computed columns such as ``led_count``); NotFound if deleted since.
+
+    A concurrent request may delete the row between this request's commit and the re-read; the answer
+    is then 404 (the record is gone), never an error of the ORM.
+    """
+    row_id = inspect(row).identity
+    try:
+        session.refresh(row)
+    except InvalidRequestError as error:  # "Could not refresh instance": the row no longer exists
+        session.rollback()
+        shown = row_id[0] if row_id else "?"
+        raise NotFound(f"{what} {shown} does not exist (it was deleted meanwhile)") from error
+
+
+def delete_row(session: Session, model: type[Base], row_id: int, what: str) -> None:
+    """Delete a record by id in one ``DELETE … RETURNING`` and commit; the database cascades.
+
+    NotFound (404) when no row was deleted (a concurrent request deleted it first); Conflict (409) when
+    a row still refers to it (a foreign key that restricts deletes, e.g. a stereo rig's camera).
+    """
+    pk = model.id  # type: ignore[attr-defined]
+    try:
+        deleted = session.execute(delete(model).where(pk == row_id).returning(pk)).scalar_one_or_none()
+        if deleted is not None:
+            session.commit()
+            return
+    except IntegrityError as error:
+        session.rollback()
+        raise Conflict(f"{what} {row_id} is still referred to by other records: {error.orig}") from error
+    session.rollback()
+    raise not_found(model, row_id, what=what)

@@ -12,10 +12,14 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 from fastapi.testclient import TestClient
 
+from app.persistence.session import make_session_factory, session_scope
+from app.services.demo import load_demo
+from app.simulation.photodiode import paper_c_leds, paper_c_receiver, simulate_powers
 from tests.helpers.api import led
-from tests.helpers.database import Keys
+from tests.helpers.database import Database, Keys
 
 WRITERS = 8
 ROUNDS = 4
@@ -119,7 +123,8 @@ def test_concurrent_writers_with_the_same_if_match_exactly_one_wins(
     client: TestClient, keys: Keys, venue: dict
 ) -> None:
     url = f"/v1/venues/{venue['id']}/leds"
-    etag = client.get(url, headers=keys.viewer).headers["etag"]
+    read = client.get(url, headers=keys.viewer)
+    etag, version = read.headers["etag"], read.json()["map_version"]
 
     def writer(i: int) -> list[int]:
         body = [led(0.5, 0.5, 200 + i, label=f"map {i}")]
@@ -128,4 +133,56 @@ def test_concurrent_writers_with_the_same_if_match_exactly_one_wins(
     counts = Counter(_run_together(WRITERS, writer))
     assert counts == {200: 1, 412: WRITERS - 1}, counts
     final = _map(client, keys, venue["id"])
-    assert final["map_version"] == int(etag.strip('"')) + 1 and len(final["leds"]) == 1
+    assert final["map_version"] == version + 1 and len(final["leds"]) == 1
+
+
+def test_every_kind_of_unconditional_map_write_is_serialised_never_refused(
+    client: TestClient, keys: Keys, database: Database
+) -> None:
+    """CSV and JSON map PUTs (``If-Match: *``), calibrations, path generation and venue PATCHes, all at once
+    and none with an ETag: every one is applied, one after another (no 412, no 409), each map write
+    bumping the version once."""
+    with session_scope(make_session_factory(database.engine)) as session:
+        load_demo(session, make_keys=False)
+    venue = next(
+        v
+        for v in client.get("/v1/venues", headers=keys.viewer).json()["items"]
+        if v["name"] == "Paper C room"
+    )
+    url = f"/v1/venues/{venue['id']}/leds"
+    start = _map(client, keys, venue["id"])
+    csv_text = client.get(url, params={"format": "csv"}, headers=keys.viewer).text
+    bookkeeping = {"id", "venue_id", "created_at", "updated_at"}
+    json_map = [{k: v for k, v in l.items() if k not in bookkeeping and v is not None} for l in start["leds"]]
+    # a survey that names LEDs by beacon, so it fits whichever of the (identical) maps is stored
+    positions = np.array([[x, y, z] for x in (0.5, 1.5, 2.5) for y in (0.5, 1.5, 2.5) for z in (0.5, 1.5)])
+    powers = simulate_powers(
+        positions, paper_c_leds(), paper_c_receiver(), np.random.default_rng(3), snr_db=40.0
+    )
+    survey = [
+        {"x_m": float(p[0]), "y_m": float(p[1]), "z_m": float(p[2]),
+         "measurements": [{"beacon": l["beacon"], "power": float(w)} for l, w in zip(start["leds"], row, strict=True)]}
+        for p, row in zip(positions, powers.measured, strict=True)
+    ]  # fmt: skip
+    star = {**keys.admin, "If-Match": "*"}
+    writes: list[Callable[[], Any]] = [
+        lambda: client.put(url, content=csv_text, headers={**star, "content-type": "text/csv"}),
+        lambda: client.put(url, json=json_map, headers=star),
+        lambda: client.post(f"{url}/calibrate", json={"survey": survey}, headers=keys.admin),
+        lambda: client.post(f"/v1/venues/{venue['id']}/paths/generate", headers=keys.admin),
+    ]
+    bumping = len(writes)
+    writes.append(
+        lambda: client.patch(f"/v1/venues/{venue['id']}", json={"description": "busy"}, headers=keys.admin)
+    )
+
+    def writer(i: int) -> list[int]:
+        responses = [writes[i % len(writes)]() for _ in range(ROUNDS // 2)]
+        assert all(r.status_code == 200 for r in responses), [r.text for r in responses]
+        return [r.status_code for r in responses]
+
+    threads = 2 * len(writes)
+    counts = Counter(_run_together(threads, writer))
+    assert counts == {200: threads * (ROUNDS // 2)}, counts
+    final = _map(client, keys, venue["id"])
+    assert final["map_version"] == start["map_version"] + 2 * bumping * (ROUNDS // 2)

@@ -24,6 +24,7 @@ def test_readyz_reports_an_unmigrated_database(tmp_path) -> None:
     with TestClient(create_app(settings)) as client:
         response = client.get("/readyz")
     assert response.status_code == 503 and response.json()["database"] == "not migrated"
+    assert "vlp db upgrade" in response.json()["reason"] and response.headers["retry-after"]
 
 
 def test_request_id_is_echoed_and_put_in_problems(client: TestClient) -> None:

@@ -16,7 +16,7 @@ def test_led_map_carries_an_etag_that_every_change_bumps(client: TestClient, key
     first = client.get(_leds_url(venue), headers=keys.viewer)
     assert first.status_code == 200
     etag = first.headers["etag"]
-    assert first.json()["map_version"] == int(etag.strip('"'))
+    assert etag == f'"m{first.json()["map_version"]}-json"'
     assert [l["label"] for l in first.json()["leds"]] == ["LED 1", "LED 5"]
 
     created = client.post(_leds_url(venue), json=led(2.503, 2.578, 9, label="LED 9"), headers=keys.admin)
@@ -148,7 +148,7 @@ def test_replace_map_is_atomic(client: TestClient, keys: Keys, venue: dict) -> N
     response = client.put(_leds_url(venue), json={"leds": new_map}, headers={**keys.admin, "If-Match": etag})
     assert response.status_code == 200
     assert [l["beacon"]["value"] for l in response.json()["leds"]] == list(range(20))
-    assert response.headers["etag"] == f'"{response.json()["map_version"]}"'
+    assert response.headers["etag"] == f'"m{response.json()["map_version"]}-json"'
 
 
 def test_csv_export_import_round_trip(client: TestClient, keys: Keys, venue: dict) -> None:

@@ -83,7 +83,7 @@ def test_unknown_venue_is_404_everywhere(client: TestClient, keys: Keys) -> None
     assert_problem(client.patch("/v1/venues/999", json={"description": "x"}, headers=keys.admin), 404)
     assert_problem(client.delete("/v1/venues/999", headers=keys.admin), 404)
     assert_problem(client.get("/v1/venues/999/leds", headers=keys.viewer), 404)
-    assert_problem(client.get("/v1/venues/not-a-number", headers=keys.viewer), 422)
+    assert_problem(client.get("/v1/venues/not-a-number", headers=keys.viewer), 404)  # no such route
 
 
 def test_shrinking_a_venue_below_its_leds_is_refused(client: TestClient, keys: Keys, venue: dict) -> None:

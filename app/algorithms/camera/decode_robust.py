@@ -84,6 +84,10 @@ MIN_ROWS = 8
 #: a template whose variance Σ (T − T̄)² is below this times the row count n is flat (levels are in
 #: [0, 1]; the round-off of the FFT and running sums is ~1e-14 · n): it correlates with nothing
 _FLAT_VAR_PER_ROW = 1e-12
+#: largest coarse template a Manchester decode may build (samples of G: phases + M · rows). A row time
+#: far below the slot time (1e-300 s) or far above it would otherwise ask for terabytes; real sensors
+#: (0.1–1000 µs rows, lamps ≤ 20 000 rows) stay below it, and a 1080p frame at 15 µs needs ~10⁴
+MAX_COARSE_SAMPLES = 2**19
 #: coarse template banks kept (one per codebook group × exposure × FFT length; ~0.6 MB for 9 entries
 #: at the largest FFT length of a 1080p blob)
 _BANK_CACHE_SIZE = 32
@@ -566,6 +570,9 @@ def _decode_manchester(
     row_idx = rows.astype(np.intp)
     groups = [tuple(e for e in entries if e[0] == sc) for sc in SCHEMES]
     groups = [g for g in groups if g]
+    too_big = _template_too_large(groups, id_bits, slot_time_s, row_time_s, int(row_idx[-1]))
+    if too_big is not None:
+        return BeaconReading(groups[0][0][0], None, 0.0, too_big)
 
     def rank(e_s: float) -> list[_Match]:
         out = []
@@ -661,6 +668,28 @@ def _decode_manchester(
     # confidence: correlation × how clearly it wins (saturating at twice the required margin)
     conf = float(np.clip(best.score, 0.0, 1.0) * min(1.0, margin / (2.0 * min_margin)))
     return BeaconReading(best.scheme, best.value, conf)
+
+
+def _template_too_large(
+    groups: list[tuple[tuple[str, int], ...]], id_bits: int, slot_time_s: float, row_time_s: float, r_max: int
+) -> str | None:
+    """Why the coarse templates of :func:`_coarse_scores` would be too large to build, or None.
+
+    The coarse grid needs period/δ_c phases plus M·r_max samples (:func:`_coarse_grid`); the count is
+    estimated in floating point before anything is allocated and compared with
+    :data:`MAX_COARSE_SAMPLES`.
+    """
+    _, step_c, m_steps = _coarse_grid(slot_time_s, row_time_s)
+    for group in groups:
+        period_s = _slots_for(*group[0], id_bits).size * slot_time_s
+        samples = period_s / step_c + float(m_steps) * r_max
+        if not samples <= MAX_COARSE_SAMPLES:
+            return (
+                f"row time {row_time_s * 1e6:.3g} µs against {slot_time_s * 1e6:.3g} µs slots needs a "
+                f"{samples:.3g}-sample template for {r_max + 1} rows (limit {MAX_COARSE_SAMPLES}): no "
+                "rolling-shutter sensor reads rows at this rate"
+            )
+    return None
 
 
 def _bit_flip_ascent(

@@ -37,6 +37,12 @@ from app.algorithms.camera.decode_fwr import decode_fwr
 from app.algorithms.camera.decode_robust import decode_robust
 from app.algorithms.camera.detect import detect_leds
 from app.algorithms.camera.intrinsics import CameraIntrinsics, ImuAttitude
+from app.algorithms.camera.limits import (
+    EXPOSURE_RANGE_US,
+    FOCAL_TO_SIDE_RANGE,
+    MAX_ABS_DISTORTION,
+    ROW_TIME_RANGE_US,
+)
 from app.algorithms.camera.results import BeaconReading, LedBlob, LedObservation, PoseEstimate
 from app.algorithms.camera.solve_joint import solve_camera_fix
 from app.algorithms.errors import MeasurementRejected
@@ -49,6 +55,9 @@ CentreMethod = Literal["plain", "weighted"]
 
 #: a lamp whose bounding box comes this close (px) to the frame edge counts as cut by it
 BORDER_MARGIN_PX = 1
+
+#: numerical failures a solver may hit on extreme but well-formed input (answered as a no-fix)
+_NUMERICAL_ERRORS = (np.linalg.LinAlgError, OverflowError, FloatingPointError, ZeroDivisionError, cv2.error)
 
 
 @dataclass(frozen=True)
@@ -124,6 +133,53 @@ class MatchedLamps:
 PixelMap = Callable[[float, float], tuple[float, float]]
 
 
+def camera_spec_problem(spec: CameraSpec) -> str | None:
+    """Why the camera cannot be a real one (a unit error, a typo), or None.
+
+    Checks the row time (:data:`ROW_TIME_RANGE_US`), the exposure (:data:`EXPOSURE_RANGE_US`), each focal
+    length against its image side (:data:`FOCAL_TO_SIDE_RANGE`), the principal point (inside the image)
+    and the distortion coefficients (finite, within :data:`MAX_ABS_DISTORTION`). The request schemas
+    refuse the same values (422 per field); a stored camera profile is checked here at fix time.
+    """
+    numbers = {
+        "width_px": spec.width_px, "height_px": spec.height_px, "fx_px": spec.fx_px, "fy_px": spec.fy_px,
+        "cx_px": spec.cx_px, "cy_px": spec.cy_px, "row_time_s": spec.row_time_s,
+    }  # fmt: skip
+    for name, value in numbers.items():
+        if not math.isfinite(float(value)):
+            return f"camera {name} is not a finite number"
+    if spec.width_px < 1 or spec.height_px < 1:
+        return f"camera image size {spec.width_px}×{spec.height_px} px is empty"
+    lo_us, hi_us = ROW_TIME_RANGE_US
+    if not _within(spec.row_time_s * 1e6, lo_us, hi_us):
+        return (
+            f"camera row time {spec.row_time_s * 1e6:.3g} µs is outside what rolling-shutter sensors do "
+            f"({lo_us:g}–{hi_us:g} µs): a unit error?"
+        )
+    if spec.exposure_s is not None:
+        lo_us, hi_us = EXPOSURE_RANGE_US
+        if not (math.isfinite(spec.exposure_s) and _within(spec.exposure_s * 1e6, lo_us, hi_us)):
+            return f"camera exposure {spec.exposure_s * 1e6:.3g} µs is outside {lo_us:g}–{hi_us:g} µs"
+    lo, hi = FOCAL_TO_SIDE_RANGE
+    for name, focal, side in (("fx_px", spec.fx_px, spec.width_px), ("fy_px", spec.fy_px, spec.height_px)):
+        if not lo * side <= focal <= hi * side:
+            return (
+                f"camera {name} = {focal:g} px is outside {lo:g}–{hi:g} × the image side ({side} px): no "
+                "pinhole lens has that field of view"
+            )
+    if not (0 <= spec.cx_px <= spec.width_px and 0 <= spec.cy_px <= spec.height_px):
+        return "the camera's principal point (cx_px, cy_px) lies outside the image"
+    distortion = np.asarray(spec.distortion, dtype=float)
+    if not (np.all(np.isfinite(distortion)) and np.all(np.abs(distortion) <= MAX_ABS_DISTORTION)):
+        return f"camera distortion coefficients must be finite and within ±{MAX_ABS_DISTORTION:g}"
+    return None
+
+
+def _within(value: float, low: float, high: float) -> bool:
+    """low ≤ value ≤ high up to a relative 1e-9 (µs → s → µs round trips must not refuse a bound)."""
+    return low * (1 - 1e-9) <= value <= high * (1 + 1e-9)
+
+
 def prepare_frame(
     grey: NDArray[np.uint8], spec: CameraSpec
 ) -> tuple[NDArray[np.uint8], CameraIntrinsics, float, PixelMap]:
@@ -160,9 +216,12 @@ def prepare_frame(
     Raises
     ------
     MeasurementRejected
-        The frame's aspect ratio is not the camera's, or a column-readout camera has a distortion model
-        of more than 8 coefficients.
+        The camera is not a real one (:func:`camera_spec_problem`), the frame's aspect ratio is not the
+        camera's, or a column-readout camera has a distortion model of more than 8 coefficients.
     """
+    problem = camera_spec_problem(spec)
+    if problem is not None:
+        raise MeasurementRejected(problem)
     height, width = grey.shape
     scale = _scale_to_profile(width, height, spec)
     fx, fy, cx, cy = spec.fx_px * scale, spec.fy_px * scale, spec.cx_px * scale, spec.cy_px * scale
@@ -250,6 +309,16 @@ def decode_blob(
     return decode_classic(blob)
 
 
+def map_led_problem(led: MapLed) -> str | None:
+    """Why a map LED cannot be solved from by a camera (a non-finite position, a diameter that is not a
+    finite number > 0), or None. Such an LED still names a decoded lamp; it is reported, not used."""
+    if not all(math.isfinite(float(v)) for v in (led.x_m, led.y_m, led.z_m)):
+        return f"LED {led.id} in the map has a position that is not finite: it cannot be solved from"
+    if not (math.isfinite(float(led.diameter_m)) and led.diameter_m > 0):
+        return f"LED {led.id} in the map has an unusable diameter ({led.diameter_m!r} m): it cannot be solved from"
+    return None
+
+
 def touches_border(blob: LedBlob, shape: tuple[int, ...]) -> bool:
     """True when the lamp's bounding box comes within :data:`BORDER_MARGIN_PX` of the frame edge."""
     u0, v0, width, height = blob.bbox
@@ -323,6 +392,10 @@ def detect_and_match(
             observed.append(dataclasses.replace(entry, rejected_reason=reason))
             continue
         entry = dataclasses.replace(entry, led_id=led.id)
+        unusable = map_led_problem(led)
+        if unusable is not None:
+            observed.append(dataclasses.replace(entry, rejected_reason=unusable))
+            continue
         if touches_border(blob, grey.shape):
             # a lamp cut by the frame edge still names its LED, but its centroid and diameter are biased
             reason = "lamp cut by the image border: its centre and diameter are unreliable"
@@ -359,7 +432,13 @@ def solve_matched(
         return PoseEstimate(
             success=False, method=solver, reason="no detected LED decoded to a beacon of this venue"
         )
-    return solve_camera_fix(observations, camera, imu, method=solver)
+    try:
+        with np.errstate(all="ignore"):  # overflow on absurd input is caught as a result, not a warning
+            return solve_camera_fix(observations, camera, imu, method=solver)
+    except _NUMERICAL_ERRORS as error:
+        return PoseEstimate(
+            success=False, method=solver, reason=f"numerical failure in the {solver} solver: {error}"
+        )
 
 
 def mark_solver_use(matched: MatchedLamps, estimate: PoseEstimate, solver: Solver) -> list[ObservedLed]:

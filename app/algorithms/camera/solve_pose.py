@@ -37,6 +37,11 @@ Starts (closed form)
   ≤ ``outlier_threshold_px``), and the consensus is re-derived at the refined pose. An LED
   outside the consensus — typically one whose decoded identity (hence venue position) is wrong —
   is reported in ``rejected``.
+
+Numerical failures are no-fixes whose reason starts "numerical failure: …", never exceptions or
+made-up poses: undistorted centres or lens Jacobians that are not finite (absurd distortion
+coefficients), a start that is not finite, a refinement that raises, an information matrix JᵀWJ that
+is not finite.
 """
 
 from __future__ import annotations
@@ -419,6 +424,18 @@ def _refine(params0, data, idx, camera, imu, use_heading, s):
     )
 
 
+def _safe_refine(params0, data, idx, camera, imu, use_heading, s):
+    """:func:`_refine`, or the reason (a string) why it could not run: a start that is not finite, or a
+    refinement that raised on non-finite residuals."""
+    if not np.all(np.isfinite(params0)):
+        return "numerical failure: the closed-form start pose is not finite"
+    try:
+        with np.errstate(all="ignore"):
+            return _refine(params0, data, idx, camera, imu, use_heading, s)
+    except (ValueError, np.linalg.LinAlgError) as error:
+        return f"numerical failure: the pose refinement failed ({error})"
+
+
 def _consensus(params, data, camera, s) -> tuple[np.ndarray, np.ndarray]:
     """Per-LED centre error (px, (N,)) and inlier mask (error ≤ threshold, LED in front) at ``params``."""
     all_idx = np.arange(len(data.ids))
@@ -532,7 +549,18 @@ def solve_pose(
     n = len(observations)
     if n == 0:
         return _fail("no decoded LED in the frame")
-    data = _prepare(observations, camera, diameter_model)
+    with np.errstate(all="ignore"):  # a lens model that overflows is reported just below
+        data = _prepare(observations, camera, diameter_model)
+    if not (
+        np.all(np.isfinite(data.xy_norm))
+        and np.all(np.isfinite(data.J_pix))
+        and np.all(np.isfinite(data.mag))
+    ):
+        return _fail(
+            "numerical failure: the lens model cannot undistort the LED centres (distortion coefficients "
+            "out of any real lens's range?)",
+            used_led_ids=data.ids,
+        )
     has_heading = imu is not None and imu.heading_deg is not None
     notes: list[str] = []
     rejected: dict[int, str] = {}
@@ -569,8 +597,10 @@ def solve_pose(
 
     sol_idx = None
     for _ in range(2 * n + 2):
-        sol = _refine(params0, data, idx, camera, imu, use_heading, s)
+        sol = _safe_refine(params0, data, idx, camera, imu, use_heading, s)
         sol_idx = idx
+        if isinstance(sol, str):
+            return _fail(sol, used_led_ids=used_ids(idx))
         if sol.status <= 0 or not np.all(np.isfinite(sol.x)):
             return _fail(f"no convergence ({sol.message})", used_led_ids=used_ids(idx))
         if n < 3:
@@ -588,7 +618,9 @@ def solve_pose(
         idx, params0 = new_idx, sol.x
     assert sol_idx is not None  # set by the loop's first pass (2n + 2 ≥ 4 passes, none exits before it)
     if not np.array_equal(sol_idx, idx):  # the loop ran out after changing the consensus
-        sol = _refine(params0, data, idx, camera, imu, use_heading, s)
+        sol = _safe_refine(params0, data, idx, camera, imu, use_heading, s)
+        if isinstance(sol, str):
+            return _fail(sol, used_led_ids=used_ids(idx))
         if sol.status <= 0 or not np.all(np.isfinite(sol.x)):
             return _fail(f"no convergence ({sol.message})", used_led_ids=used_ids(idx))
     params = sol.x
@@ -618,6 +650,12 @@ def solve_pose(
 
     J = sol.jac
     info = J.T @ J  # Jᵀ W J (residuals are already whitened)
+    if not np.all(np.isfinite(info)):
+        return _fail(
+            "numerical failure: the information matrix JᵀWJ at the solved pose is not finite",
+            used_led_ids=used_ids(idx),
+            rejected=rejected,
+        )
     cond = np.linalg.cond(info)
     if not np.isfinite(cond) or cond > MAX_CONDITION:
         return _fail(

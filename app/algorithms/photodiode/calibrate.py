@@ -13,7 +13,10 @@ Taking logs makes it linear in (ln K, m)::
 
 Refusals (the LED gets NaN and a reason; the result's ``success`` is False): fewer than ``min_points``
 usable points, or a spread of ln cos φ below ``min_log_cos_spread`` (all points at nearly the same
-irradiance angle — m is then not determined), or a non-physical fit (m ≤ 0).
+irradiance angle — m is then not determined), or a non-physical fit (m ≤ 0), or a numerical failure
+("numerical failure: …"): a linear fit that does not converge, a gain K = e^(ln K) beyond the float
+range (powers of 1e308), or residuals that are not finite. A refinement that fails numerically keeps
+the linear fit when that one is usable. Nothing is ever raised for the survey's numbers.
 """
 
 from __future__ import annotations
@@ -28,6 +31,9 @@ from app.algorithms.photodiode.channel import LedEmitter, as_positions, receiver
 from app.algorithms.photodiode.results import CalibrationResult
 
 FloatArray = NDArray[np.float64]
+
+#: ln of the largest float64 (≈ 709.78): a fitted ln K above it has no finite K
+_MAX_LN_FLOAT = math.log(np.finfo(np.float64).max)
 
 
 def calibrate_leds(
@@ -91,8 +97,9 @@ def calibrate_leds(
     for i, led in enumerate(leds):
         v = pos - led.position_m  # LED → receiver
         d = np.linalg.norm(v, axis=1)
-        cos_phi = (v @ led.normal) / d  # cos φ = n_L·v / d
-        cos_psi = -np.sum(v * normals_r, axis=1) / d  # cos ψ = −n_R·v / d
+        with np.errstate(divide="ignore", invalid="ignore"):  # a point at the LED (d = 0) is not usable
+            cos_phi = (v @ led.normal) / d  # cos φ = n_L·v / d
+            cos_psi = -np.sum(v * normals_r, axis=1) / d  # cos ψ = −n_R·v / d
         y = p[:, i]
         ok = np.isfinite(y) & (y > 0.0) & (cos_phi > 1e-6) & (cos_psi >= max(cos_fov, 1e-6)) & (d > 1e-6)
         used[i] = int(ok.sum())
@@ -106,22 +113,51 @@ def calibrate_leds(
         # step 1: ln P − ln cos ψ + 2 ln d = ln K + m ln cos φ  (linear in ln K, m)
         target = np.log(y[ok]) - np.log(cos_psi[ok]) + 2.0 * np.log(d[ok])
         design = np.column_stack([np.ones(lc.size), lc])
-        (ln_k, m), *_ = np.linalg.lstsq(design, target, rcond=None)
+        if not np.all(np.isfinite(target)):
+            reasons[i] = "numerical failure: ln P − ln cos ψ + 2 ln d is not finite at every usable point"
+            continue
+        try:
+            (ln_k, m), *_ = np.linalg.lstsq(design, target, rcond=None)
+        except np.linalg.LinAlgError as error:
+            reasons[i] = f"numerical failure: the linear fit of (ln K, m) did not converge ({error})"
+            continue
 
         def residual(theta: FloatArray, lc=lc, cpsi=cos_psi[ok], dd=d[ok], yy=y[ok]) -> FloatArray:
             model = np.exp(theta[0]) * np.exp(theta[1] * lc) * cpsi / dd**2  # P = K cos^m φ cos ψ / d²
             return model / yy - 1.0  # relative residual
 
-        # step 2: refine on the relative power residual
-        sol = least_squares(residual, np.array([ln_k, m]), method="lm")
-        ln_k, m = (float(sol.x[0]), float(sol.x[1])) if sol.success else (float(ln_k), float(m))
+        # step 2: refine on the relative power residual (kept only when it succeeds: a start whose
+        # residuals overflow — K beyond the float range — or a failed LM keeps the linear fit)
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):
+                sol = least_squares(residual, np.array([ln_k, m]), method="lm")
+            refined = bool(sol.success and np.all(np.isfinite(sol.x)))
+        except (ValueError, np.linalg.LinAlgError):
+            refined = False
+        ln_k, m = (float(sol.x[0]), float(sol.x[1])) if refined else (float(ln_k), float(m))
         if not (math.isfinite(m) and m > 0.0 and math.isfinite(ln_k)):
             reasons[i] = f"non-physical fit (m = {m:.3g})"
             continue
-        r_rel = residual(np.array([ln_k, m]))
-        gains[i], orders[i] = math.exp(ln_k), m
-        rel[i] = float(np.sqrt(np.mean(r_rel**2)))
-        rms[i] = float(np.sqrt(np.mean((r_rel * y[ok]) ** 2)))  # P_fit − P = r_rel · P
+        if ln_k > _MAX_LN_FLOAT:
+            reasons[i] = (
+                f"numerical failure: the fitted gain K = e^{ln_k:.4g} exceeds the float range (powers far "
+                "too large for their unit?)"
+            )
+            continue
+        with np.errstate(over="ignore", invalid="ignore"):
+            r_rel = residual(np.array([ln_k, m]))
+            rel_i = float(np.sqrt(np.mean(r_rel**2)))
+            rms_i = float(np.sqrt(np.mean((r_rel * y[ok]) ** 2)))  # P_fit − P = r_rel · P
+        gain_i = math.exp(ln_k)
+        if not (gain_i > 0.0 and math.isfinite(rel_i) and math.isfinite(rms_i)):
+            reasons[i] = (
+                f"numerical failure: the fit's gain K = {gain_i:.3g} or its residuals are not finite "
+                "positive numbers"
+            )
+            continue
+        gains[i], orders[i] = gain_i, m
+        rel[i] = rel_i
+        rms[i] = rms_i
     success = not reasons
     reason = None if success else "; ".join(f"LED {i}: {why}" for i, why in sorted(reasons.items()))
     return CalibrationResult(success, reason, gains, orders, rms, rel, used, reasons)

@@ -58,6 +58,21 @@ def walsh_codes(length: int) -> NDArray[np.int8]:
     return hadamard(int(length)).astype(np.int8)
 
 
+def walsh_rows(length: int, rows: ArrayLike) -> NDArray[np.int8]:
+    """Rows of the Sylvester Hadamard matrix of order ``length`` without building it, ±1, shape (L, length).
+
+    H[k, j] = (−1)^popcount(k AND j) is exactly :func:`walsh_codes` (scipy's Sylvester construction),
+    in O(L·N) memory instead of N² — a 4096-chip request used to allocate 134 MB and take ~1.7 s.
+    """
+    if not isinstance(length, (int, np.integer)) or length < 2 or (length & (length - 1)) != 0:
+        raise ValueError("length must be a power of two ≥ 2")
+    k = np.asarray(rows, dtype=np.int64).reshape(-1, 1)
+    if np.any(k < 0) or np.any(k >= length):
+        raise ValueError(f"rows must lie in [0, {length - 1}]")
+    parity = np.bitwise_count(np.bitwise_and(k, np.arange(length, dtype=np.int64))) & 1
+    return (1 - 2 * parity).astype(np.int8)
+
+
 def m_sequence(degree: int, taps: tuple[int, ...]) -> NDArray[np.uint8]:
     """One period (2ⁿ − 1 bits) of the m-sequence of x^n + Σ x^t (t in ``taps``), LFSR seeded with ones.
 
@@ -104,8 +119,12 @@ def spreading_codes(scheme: str, length: int, code_indices: ArrayLike) -> NDArra
     if np.unique(idx).size != idx.size:
         raise ValueError("code_indices must be distinct")
     if scheme == "walsh":
-        table = walsh_codes(length)[1:]
-    elif scheme == "gold":
+        if not isinstance(length, (int, np.integer)) or length < 2 or (length & (length - 1)) != 0:
+            raise ValueError("length must be a power of two ≥ 2")
+        if np.any(idx < 0) or np.any(idx >= length - 1):
+            raise ValueError(f"code_indices must lie in [0, {length - 2}] for {scheme}-{length}")
+        return walsh_rows(length, idx + 1)  # row 0 (all ones) is never used: index k plays row k + 1
+    if scheme == "gold":
         degree = round(math.log2(length + 1))
         if (1 << degree) - 1 != length:
             raise ValueError("length must be 2**n − 1 for Gold codes")
@@ -125,12 +144,21 @@ def chip_sequence(code: ArrayLike) -> NDArray[np.uint8]:
     return ((c + 1) // 2).astype(np.uint8)  # unipolar u = (1 + w)/2
 
 
+#: why a stream whose least-squares sums overflow is not despread
+_OVERFLOW_REASON = (
+    "numerical failure: the least-squares sums over the samples overflow (sample values near the float "
+    "limit); send the stream in a smaller unit"
+)
+
+
 def _samples_per_chip(sample_rate_hz: float, chip_rate_hz: float) -> int:
     if not (math.isfinite(chip_rate_hz) and chip_rate_hz > 0.0):
         raise ValueError("chip_rate_hz must be a finite number > 0")
     if not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0.0):
         raise ValueError("sample_rate_hz must be a finite number > 0")
     ratio = sample_rate_hz / chip_rate_hz
+    if not math.isfinite(ratio):
+        raise ValueError("sample_rate_hz / chip_rate_hz overflows: the chip rate is far too low")
     spc = round(ratio)
     if spc < 1 or abs(ratio - spc) > 1e-9 * max(1.0, ratio):
         raise ValueError("sample_rate_hz must be an integer multiple (≥ 1) of chip_rate_hz")
@@ -226,7 +254,8 @@ def despread(
     -------
     DespreadResult
         ``powers`` (L,), ``sigmas`` (L,), ``ambient``; ``success`` False with a reason when the stream is
-        too short or the codes cannot be separated (rank-deficient design, e.g. repeated codes).
+        too short, the codes cannot be separated (rank-deficient design, e.g. repeated codes), or the
+        fit fails numerically ("numerical failure: …" — samples so large that the sums overflow).
     """
     r = np.asarray(samples, dtype=float).reshape(-1)
     if r.size == 0 or not np.all(np.isfinite(r)):
@@ -250,8 +279,15 @@ def despread(
         return DespreadResult(False, f"stream of {r.size} samples is shorter than one code period ({period})")
     if search_phase:
         k = r.size // period
-        folded = r[: k * period].reshape(k, period).mean(axis=0)  # coherent average over whole periods
-        phases = _search_phases(folded, c, spc)
+        with np.errstate(over="ignore", invalid="ignore"):
+            folded = r[: k * period].reshape(k, period).mean(axis=0)  # coherent average over whole periods
+        if not np.all(np.isfinite(folded)):
+            return DespreadResult(False, _OVERFLOW_REASON)
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):
+                phases = _search_phases(folded, c, spc)
+        except np.linalg.LinAlgError:
+            return DespreadResult(False, _OVERFLOW_REASON)
     design = np.empty((r.size, n_leds + 1))
     design[:, 0] = 1.0
     for i in range(n_leds):
@@ -260,13 +296,17 @@ def despread(
     gram = design.T @ design
     if np.linalg.matrix_rank(gram) < n_leds + 1:
         return DespreadResult(False, "codes are not separable over this stream (rank-deficient design)")
-    coef = np.linalg.solve(gram, design.T @ r)
-    residual = r - design @ coef
+    with np.errstate(over="ignore", invalid="ignore"):
+        coef = np.linalg.solve(gram, design.T @ r)
+        residual = r - design @ coef
     dof = r.size - (n_leds + 1)
     if dof < 1:
         return DespreadResult(False, "too few samples to estimate the noise (need more than L + 1)")
-    s2 = float(residual @ residual) / dof  # residual variance per sample
-    cov = s2 * np.linalg.inv(gram)  # LS covariance s² (AᵀA)⁻¹
+    with np.errstate(over="ignore", invalid="ignore"):
+        s2 = float(residual @ residual) / dof  # residual variance per sample
+        cov = s2 * np.linalg.inv(gram)  # LS covariance s² (AᵀA)⁻¹
+    if not (np.all(np.isfinite(coef)) and np.all(np.isfinite(cov))):
+        return DespreadResult(False, _OVERFLOW_REASON)
     return DespreadResult(
         success=True,
         reason=None,

@@ -68,12 +68,18 @@ def lambertian_order(half_power_angle_deg: float) -> float:
     Raises
     ------
     ValueError
-        If ``half_power_angle_deg`` is not in (0, 90).
+        If ``half_power_angle_deg`` is not in (0, 90), or is so small that cos Φ½ rounds to 1 (below
+        ~1e-6°: m would be infinite).
     """
     if not (math.isfinite(half_power_angle_deg) and 0.0 < half_power_angle_deg < 90.0):
         raise ValueError("half_power_angle_deg must be in (0, 90)")
+    log_cos = math.log(math.cos(math.radians(half_power_angle_deg)))
+    if log_cos == 0.0:
+        raise ValueError(
+            f"half_power_angle_deg {half_power_angle_deg:g} is too small: cos Φ½ rounds to 1 and m is infinite"
+        )
     # Paper C eq. 2: m = −ln2 / ln cos θ½
-    return -math.log(2.0) / math.log(math.cos(math.radians(half_power_angle_deg)))
+    return -math.log(2.0) / log_cos
 
 
 @dataclass(frozen=True, eq=False)
@@ -183,11 +189,18 @@ class Receiver:
 
     @property
     def concentrator_gain(self) -> float:
-        """g(ψ) inside the FOV: n²/sin²Ψc for an ideal CPC, else 1 (docs/physics.md §2.1)."""
+        """g(ψ) inside the FOV: n²/sin²Ψc for an ideal CPC, else 1 (docs/physics.md §2.1).
+
+        ``math.inf`` when n²/sin²Ψc exceeds the float range (an index ≳ 1e154 — no material has one;
+        the solvers answer "numerical failure" for an LED whose gain K is not finite).
+        """
         if self.concentrator_index is None:
             return 1.0
-        # docs/physics.md §2.1: g = n² / sin²(Ψc)
-        return self.concentrator_index**2 / math.sin(math.radians(self.fov_deg)) ** 2
+        try:
+            # docs/physics.md §2.1: g = n² / sin²(Ψc)
+            return self.concentrator_index**2 / math.sin(math.radians(self.fov_deg)) ** 2
+        except OverflowError:
+            return math.inf
 
     @property
     def cos_fov(self) -> float:
@@ -228,8 +241,28 @@ class LedArrays:
         return LedArrays(self.positions_m[idx], self.normals[idx], self.gains_k[idx], self.orders_m[idx])
 
 
+def unusable_gain(arr: LedArrays) -> str | None:
+    """Why the stacked LEDs cannot be solved from — an effective gain K that is not a finite number > 0
+    (receiver constants or a calibrated K beyond the float range) — or None when every K is usable.
+
+    The solvers return this as a no-fix reason ("numerical failure: …") instead of computing with an
+    infinite or zero K.
+    """
+    bad = np.flatnonzero(~(np.isfinite(arr.gains_k) & (arr.gains_k > 0.0)))
+    if bad.size == 0:
+        return None
+    shown = ", ".join(f"{int(i)} (K = {arr.gains_k[i]:g})" for i in bad[:5])
+    return (
+        f"numerical failure: the effective gain K = P_t (m+1) A Ts g / 2π of LED index {shown} is not a "
+        "finite number > 0 (receiver area, filter gain or concentrator index out of any physical range?)"
+    )
+
+
 def led_arrays(leds: tuple[LedEmitter, ...] | list[LedEmitter] | LedArrays, receiver: Receiver) -> LedArrays:
-    """Stack a sequence of :class:`LedEmitter` into :class:`LedArrays` (K per :func:`effective_gain`)."""
+    """Stack a sequence of :class:`LedEmitter` into :class:`LedArrays` (K per :func:`effective_gain`).
+
+    K may come out infinite (or 0) for absurd receiver constants; :func:`unusable_gain` says so.
+    """
     if isinstance(leds, LedArrays):
         return leds
     leds = tuple(leds)

@@ -39,11 +39,23 @@ def fisher_information(jacobian: FloatArray, sigmas: FloatArray) -> FloatArray:
 
 
 def bound_from_fisher(fisher: FloatArray) -> CrlbResult:
-    """J⁻¹ and sqrt(tr J⁻¹); a singular/ill-conditioned J gives an all-inf bound."""
+    """J⁻¹ and sqrt(tr J⁻¹); a singular/ill-conditioned J gives an all-inf bound.
+
+    So does any numerical failure — a non-finite J, an SVD or inverse that fails, a J⁻¹ whose entries
+    overflow: the bound is then unknown (inf), never an exception or a NaN.
+    """
     k = fisher.shape[0]
-    if not np.all(np.isfinite(fisher)) or np.linalg.cond(fisher) > 1e12:
-        return CrlbResult(np.full((k, k), np.inf), math.inf, fisher)
-    cov = cast(FloatArray, np.linalg.inv(fisher))  # float64 in, float64 out
+    unknown = CrlbResult(np.full((k, k), np.inf), math.inf, fisher)
+    if not np.all(np.isfinite(fisher)):
+        return unknown
+    try:
+        if np.linalg.cond(fisher) > 1e12:
+            return unknown
+        cov = cast(FloatArray, np.linalg.inv(fisher))  # float64 in, float64 out
+    except np.linalg.LinAlgError:
+        return unknown
+    if not np.all(np.isfinite(cov)):
+        return unknown
     trace = float(np.trace(cov))
     return CrlbResult(cov, math.sqrt(trace) if trace >= 0 else math.inf, fisher)
 

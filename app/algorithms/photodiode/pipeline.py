@@ -6,7 +6,11 @@ Stages (timed in ``Fix.timings_ms``):
    (:func:`app.algorithms.photodiode.cdma.despread`), giving per-LED powers and noise estimates; or
    **select** — match per-LED power readings (by LED id or beacon) to the map.
 2. **emitters** — each LED as a Lambertian emitter (Paper C eq. 1–2): physical constants, or a
-   calibrated gain K (and order) that overrides them (:func:`emitter_for`).
+   calibrated gain K (and order) that overrides them (:func:`usable_emitter`). A stored LED that
+   cannot be one — neither ``tx_power_w`` nor a calibrated gain, a zero or non-finite facing, a
+   non-finite or non-positive stored number — is not solved from but reported in the fix's ``leds``
+   (``used`` False, ``rejected_reason`` saying why); the fix comes from the other LEDs, or is a no-fix
+   when too few remain. It never refuses the whole request.
 3. **solve** — ``lsq`` (ours), ``immune`` (Paper C), ``trilateration`` (closed-form baseline)
    (:func:`run_pd_solver`), with the venue box and a receiver-height prior as the search region; the
    Cramér–Rao bound at the fix when per-LED noise is known.
@@ -95,25 +99,53 @@ def order_of(led: MapLed) -> float:
     return 1.0  # θ½ = 60°, Paper C Table 1
 
 
+#: the largest Lambertian order the LED map stores (its schema's limit); an order computed from a
+#: half-power angle beyond it (Φ½ ≲ 4.7°) is not used either
+MAX_LAMBERTIAN_ORDER = 200.0
+
+
+def usable_emitter(led: MapLed) -> LedEmitter | str:
+    """The LED map entry as a Lambertian emitter, or why it cannot be one (for the fix's ``leds``).
+
+    A calibrated gain K (and order) overrides the physics. Unusable: neither ``tx_power_w`` nor a
+    calibrated gain; a zero or non-finite facing; a position, power, gain, order or half-power angle that
+    is not a finite number in its range (:class:`~app.algorithms.photodiode.channel.LedEmitter` checks).
+    """
+    if led.calibrated_gain is None and led.tx_power_w is None:
+        return (
+            f"LED {led.id} has neither tx_power_w nor a calibrated gain: set one of them (PATCH the LED, "
+            "or calibrate the venue) before photodiode fixes can use it"
+        )
+    try:
+        if led.calibrated_gain is not None:
+            order = led.calibrated_order if led.calibrated_order is not None else order_of(led)
+        else:
+            order = order_of(led)
+        if not order <= MAX_LAMBERTIAN_ORDER:  # also catches NaN
+            raise ValueError(
+                f"Lambertian order m = {order:g} is beyond the map's limit {MAX_LAMBERTIAN_ORDER:g}"
+            )
+        if led.calibrated_gain is not None:
+            return LedEmitter(position_m=led.position_m, normal=np.array(led.facing), order_m=order,
+                              gain_k=led.calibrated_gain, code_index=led.cdma_code_index)  # fmt: skip
+        return LedEmitter(position_m=led.position_m, normal=np.array(led.facing), power_w=led.tx_power_w,
+                          order_m=order, code_index=led.cdma_code_index)  # fmt: skip
+    except (ValueError, TypeError, OverflowError) as error:
+        return f"LED {led.id} cannot be used for photodiode fixes: its stored values are unusable ({error})"
+
+
 def emitter_for(led: MapLed) -> LedEmitter:
     """The LED map entry as a Lambertian emitter; a calibrated gain K (and order) overrides the physics.
 
     Raises
     ------
     MeasurementRejected
-        The LED has neither ``tx_power_w`` nor a calibrated gain.
+        The LED cannot be used (:func:`usable_emitter` says why).
     """
-    if led.calibrated_gain is not None:
-        order = led.calibrated_order if led.calibrated_order is not None else order_of(led)
-        return LedEmitter(position_m=led.position_m, normal=np.array(led.facing), order_m=order,
-                          gain_k=led.calibrated_gain, code_index=led.cdma_code_index)  # fmt: skip
-    if led.tx_power_w is None:
-        raise MeasurementRejected(
-            f"LED {led.id} has neither tx_power_w nor a calibrated gain: set one of them (PATCH the LED, "
-            "or calibrate the venue) before photodiode fixes can use it"
-        )
-    return LedEmitter(position_m=led.position_m, normal=np.array(led.facing), power_w=led.tx_power_w,
-                      order_m=order_of(led), code_index=led.cdma_code_index)  # fmt: skip
+    emitter = usable_emitter(led)
+    if isinstance(emitter, str):
+        raise MeasurementRejected(emitter)
+    return emitter
 
 
 def run_pd_solver(
@@ -227,11 +259,13 @@ def locate_from_powers(
 ) -> Fix:
     """The whole photodiode pipeline: per-LED ``readings`` or a raw ``stream`` → a fix (``modality`` "pd").
 
+    A named or coded LED the map describes unusably (:func:`usable_emitter`) is set aside with the
+    reason, the rest solved; with no usable LED left the fix is a no-fix.
+
     Raises
     ------
     UnknownLed, MeasurementRejected
-        See :func:`select_readings`, :func:`despread_stream`, :func:`emitter_for`; also a
-        ``known_height_m`` outside the venue.
+        See :func:`select_readings`, :func:`despread_stream`; also a ``known_height_m`` outside the venue.
     """
     timings: dict[str, float] = {}
     if options.known_height_m is not None and not 0 <= options.known_height_m < venue.size_z_m:
@@ -243,7 +277,24 @@ def locate_from_powers(
         timings["despread_ms"] = (time.perf_counter() - start) * 1000
     else:
         leds, powers, sigmas = select_readings(venue, readings)
-    emitters = [emitter_for(led) for led in leds]
+    built = [usable_emitter(led) for led in leds]
+    # a reading the client sent for an unusable LED is set aside with the reason; a coded LED of a
+    # stream is despread (its code is on the air) but not solved from
+    set_aside_as = "reading set aside: " if stream is None else "not solved from: "
+    unusable = {i: set_aside_as + why for i, why in enumerate(built) if isinstance(why, str)}
+    usable = [i for i in range(len(leds)) if i not in unusable]
+    emitters = [e for e in built if isinstance(e, LedEmitter)]
+    if not emitters:
+        observed = _observations(leds, powers, sigmas, unusable, {}, usable, success=False)
+        return make_fix(
+            venue, modality="pd", method=options.solver, success=False, position_m=None, leds=observed,
+            reason=f"no usable LED among the {len(leds)} measured: {'; '.join(unusable.values())}",
+            timings_ms=timings,
+        )  # fmt: skip
+    all_powers, all_sigmas = powers, sigmas
+    if unusable:
+        powers = powers[usable]
+        sigmas = None if sigmas is None else sigmas[usable]
 
     R_world_device = None
     if options.pitch_deg is not None or options.roll_deg is not None:
@@ -266,20 +317,43 @@ def locate_from_powers(
                               R_world_device=R_world_device)  # fmt: skip
         if math.isfinite(bound.rms_m):
             crlb_m = bound.rms_m
-    observed = []
-    for index, led in enumerate(leds):
-        reason = result.set_aside.get(index)
-        power = float(powers[index])
-        sigma = None if sigmas is None else float(sigmas[index])
-        observed.append(
-            ObservedLed(
-                led_id=led.id, beacon=led.beacon, used=bool(result.success and reason is None),
-                rejected_reason=reason, power=power, power_sigma=sigma,
-                snr_db=20 * math.log10(power / sigma) if sigma and sigma > 0 and power > 0 else None,
-            )
-        )  # fmt: skip
+    # the solver's indices count the usable LEDs; report every measured LED in the request's order
+    set_aside = {usable[i]: why for i, why in result.set_aside.items()}
+    observed = _observations(
+        leds, all_powers, all_sigmas, unusable, set_aside, usable, success=result.success
+    )
+    reason = result.reason
+    if unusable and not result.success:
+        reason = f"{reason}; set aside as unusable: {'; '.join(unusable.values())}"
     return make_fix(
-        venue, modality="pd", method=result.method, success=result.success, reason=result.reason,
+        venue, modality="pd", method=result.method, success=result.success, reason=reason,
         position_m=result.position_m, covariance_m2=result.covariance_m2, crlb_m=crlb_m, residual=result.residual,
         leds=observed, timings_ms=timings,
     )  # fmt: skip
+
+
+def _observations(
+    leds: Sequence[MapLed],
+    powers: FloatArray,
+    sigmas: FloatArray | None,
+    unusable: dict[int, str],
+    set_aside: dict[int, str],
+    usable: Sequence[int],
+    *,
+    success: bool,
+) -> list[ObservedLed]:
+    """One :class:`ObservedLed` per measured LED (request order): used, or the reason it was not."""
+    observed = []
+    for index, led in enumerate(leds):
+        reason = unusable.get(index) or set_aside.get(index)
+        power = float(powers[index])
+        sigma = None if sigmas is None else float(sigmas[index])
+        ratio = power / sigma if sigma and sigma > 0 and power > 0 else 0.0  # may under- or overflow
+        observed.append(
+            ObservedLed(
+                led_id=led.id, beacon=led.beacon, used=bool(success and reason is None and index in usable),
+                rejected_reason=reason, power=power, power_sigma=sigma,
+                snr_db=20 * math.log10(ratio) if 0.0 < ratio < math.inf else None,
+            )
+        )  # fmt: skip
+    return observed

@@ -65,7 +65,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from app.algorithms.photodiode.bounds import search_bounds
-from app.algorithms.photodiode.channel import LedEmitter, Receiver, led_arrays
+from app.algorithms.photodiode.channel import LedEmitter, Receiver, led_arrays, unusable_gain
 from app.algorithms.photodiode.results import RssSolverResult
 from app.algorithms.photodiode.solve_trilateration import validate_powers
 
@@ -281,6 +281,9 @@ def solve_immune(
     if lo[2] >= hi[2]:
         raise ValueError("z_range_m does not overlap the room")
     set_aside = {int(i): "no signal (power ≤ 0)" for i in np.flatnonzero(p_all <= 0.0)}
+    gain_problem = unusable_gain(arr_all)
+    if gain_problem is not None:
+        return RssSolverResult(False, METHOD, gain_problem, set_aside=set_aside)
     use = np.flatnonzero(p_all > 0.0)
     if use.size < 3:
         return RssSolverResult(False, METHOD, f"{use.size} LEDs with signal; need ≥ 3", set_aside=set_aside)
@@ -293,6 +296,13 @@ def solve_immune(
             set_aside=set_aside,
         )
     arr = arr_all.subset(use)
+    if float(arr.positions_m[:, 2].max()) <= lo[2]:
+        return RssSolverResult(
+            False,
+            METHOD,
+            "every LED with signal is at or below the lowest candidate height",
+            set_aside=set_aside,
+        )
     fitness = _Fitness(arr, p_all[use], lo, hi, params)
     shape = (3 + 2 * use.size, params.chromosome_bits)
     s, m_pool = params.population, params.vaccine_pool
@@ -323,7 +333,18 @@ def solve_immune(
         if pool_fit[0] < params.fitness_tolerance_m:  # step 7
             break
     best_fit = float(pool_fit[0])
-    if not math.isfinite(best_fit) or best_fit > params.max_accept_fitness_m:
+    if not math.isfinite(best_fit):
+        return RssSolverResult(
+            False,
+            METHOD,
+            f"numerical failure: no candidate position in {generations} generations had a finite fitness "
+            "(the Lambertian distances d_c of eq. 12 under- or overflow: powers far outside what the LEDs' "
+            "gains can produce?)",
+            iterations=generations,
+            function_evaluations=fitness.evaluations,
+            set_aside=set_aside,
+        )
+    if best_fit > params.max_accept_fitness_m:
         return RssSolverResult(
             False,
             METHOD,

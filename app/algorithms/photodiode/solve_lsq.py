@@ -37,7 +37,12 @@ Steps
    ``params.ambiguity_delta_chi2`` of the best (ambiguous — both positions are named in the reason; a
    height prior ``z_range_m`` or a known ``height_m`` resolves it); a rank-deficient Jacobian at the fix
    (degenerate geometry); or — with sigmas and the plain quadratic loss — a reduced χ² above
-   ``params.max_reduced_chi2`` (a robust loss is chosen precisely to live with an outlier).
+   ``params.max_reduced_chi2`` (a robust loss is chosen precisely to live with an outlier); without
+   sigmas, an RMS misfit above ``params.max_relative_misfit`` of the strongest power.
+6. Numerical failure instead of an exception: an LED whose effective gain K is not a finite number > 0
+   (absurd receiver constants), a Jacobian at the fix that is not finite, or an information matrix
+   JᵀWJ that cannot be inverted or inverts to non-finite numbers (e.g. powers of 1e308 W: the weighted
+   Jacobian underflows) is answered with a reason starting "numerical failure: …".
 
 The covariance is (Jᵀ W J)⁻¹ at the fix; with sigmas, ``crlb_m`` is the CRLB RMS at the fix (:mod:`crlb`).
 """
@@ -64,6 +69,7 @@ from app.algorithms.photodiode.channel import (
     power_and_gradient_at,
     received_power_and_jacobian,
     receiver_normals,
+    unusable_gain,
 )
 from app.algorithms.photodiode.crlb import bound_from_fisher, fisher_information
 from app.algorithms.photodiode.results import RssSolverResult
@@ -88,6 +94,9 @@ class LsqParams:
     outlier_p_value: float = 1e-3  #: χ² p-value below which the fit is "inconsistent"
     no_sigma_improvement: float = 25.0  #: without sigmas: cost ratio that justifies setting an LED aside
     max_reduced_chi2: float = 100.0  #: with sigmas: above this reduced χ² the fix is reported as failed
+    #: without sigmas: an RMS misfit above this fraction of the strongest measured power means no position
+    #: explains the powers (noise and multipath stay at a few %; a wrong unit or gain is ~100 %)
+    max_relative_misfit: float = 0.5
     max_starts: int = 3  #: starts from the local minima of the trilateration height profile
     distinct_m: float = 1e-3  #: converged fits closer than this are the same minimum
     ambiguity_delta_chi2: float = 9.0  #: a second minimum within this Δχ² makes the fix ambiguous
@@ -99,6 +108,8 @@ class LsqParams:
             raise ValueError("outlier_p_value must be in (0, 1)")
         if not (self.f_scale > 0.0 and self.no_sigma_improvement > 1.0 and self.max_reduced_chi2 > 0.0):
             raise ValueError("f_scale, no_sigma_improvement (> 1) and max_reduced_chi2 must be positive")
+        if not self.max_relative_misfit > 0.0:
+            raise ValueError("max_relative_misfit must be positive")
         if self.max_nfev < 1:
             raise ValueError("max_nfev must be ≥ 1")
 
@@ -374,6 +385,9 @@ def solve_lsq(
     lo, hi = search_bounds(room_size_m, z_range_m)
 
     set_aside = {int(i): "no signal (power ≤ 0)" for i in np.flatnonzero(y_all <= 0.0)}
+    gain_problem = unusable_gain(arr_all)
+    if gain_problem is not None:
+        return RssSolverResult(False, METHOD, gain_problem, set_aside=set_aside)
     use = np.flatnonzero(y_all > 0.0)
     if use.size < k:
         need = "3 (unknown height)" if k == 3 else "2 (known height)"
@@ -510,6 +524,8 @@ def solve_lsq(
             )
     # step 5b: degenerate geometry, inconsistent data
     jac = fit.jac
+    if not np.all(np.isfinite(jac)):
+        return failure("numerical failure: the power model's Jacobian at the fix is not finite")
     sv = np.linalg.svd(jac, compute_uv=False)
     if sv.size < k or sv[-1] <= 0.0 or sv[0] / sv[-1] > params.max_condition:
         return failure("degenerate geometry: the power model's Jacobian is rank-deficient at the fix")
@@ -522,8 +538,22 @@ def solve_lsq(
         return failure(
             f"measurements inconsistent with the channel model (reduced χ² = {2 * fit.cost / dof:.0f})"
         )
+    misfit = math.sqrt(2.0 * fit.cost / n_used)  # without sigmas: RMS misfit / strongest power
+    if s_all is None and params.loss == "linear" and misfit > params.max_relative_misfit:
+        return failure(
+            f"measurements inconsistent with the channel model: RMS misfit {misfit:.2g} × the strongest "
+            "power at the best position (powers in the wrong unit, or the LEDs' gains wrong?)"
+        )
     # (Jᵀ W J)⁻¹ with W = diag(1/σ²); float64 in, float64 out
-    inv_jtj = cast(FloatArray, np.linalg.inv(jac.T @ jac))
+    try:
+        inv_jtj = cast(FloatArray, np.linalg.inv(jac.T @ jac))
+    except np.linalg.LinAlgError:
+        inv_jtj = np.full((k, k), np.nan)
+    if not np.all(np.isfinite(inv_jtj)):
+        return failure(
+            "numerical failure: the information matrix JᵀWJ at the fix cannot be inverted (its entries "
+            "under- or overflow: measured powers far outside what the LEDs' gains can produce?)"
+        )
     cov_k: FloatArray | None = inv_jtj
     if s_all is None:
         # scale by the residual variance s² = 2 cost / (L − k); undefined without redundancy

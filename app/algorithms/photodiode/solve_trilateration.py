@@ -16,6 +16,12 @@ the distance residual Σ(|p(z) − s_n| − d_n(z))²; the best grid cell is ref
 (scipy.optimize.minimize_scalar). The problem is non-convex in z (for a single LED, P(h) rises then
 falls), which is why the search is global over a grid rather than an iteration from one guess.
 LED tilt and receiver tilt are ignored here; :mod:`solve_lsq` models both.
+
+No made-up fix: the Lambertian distances must be finite (powers of 1e-320 make them overflow, and the
+linear solve then returns NaN), the chosen position and its cost must be finite, and the fit must
+explain the ranges — an RMS distance residual above :data:`MAX_RELATIVE_RESIDUAL` of the mean distance
+to the LEDs (e.g. powers of 1e308 W, which put the receiver "at" every LED at once) is a no-fix saying
+so, not a position.
 """
 
 from __future__ import annotations
@@ -27,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize_scalar
 
-from app.algorithms.photodiode.channel import LedArrays, LedEmitter, Receiver, led_arrays
+from app.algorithms.photodiode.channel import LedArrays, LedEmitter, Receiver, led_arrays, unusable_gain
 from app.algorithms.photodiode.results import RssSolverResult
 
 FloatArray = NDArray[np.float64]
@@ -36,6 +42,9 @@ METHOD = "trilateration"
 #: a candidate height must stay this far below the LED plane (h → 0 makes d → 0 and the model singular)
 _MIN_VERTICAL_M = 1e-3
 _Z_GRID_POINTS = 128
+#: an RMS distance residual above this fraction of the mean receiver–LED distance means no position
+#: explains the ranges (noisy fixes and the exact twin of a rectangle stay orders of magnitude below it)
+MAX_RELATIVE_RESIDUAL = 0.5
 
 
 def lambertian_distance(
@@ -131,6 +140,9 @@ def solve_trilateration(
     arr_all = led_arrays(leds, receiver)
     p_all = validate_powers(powers, arr_all.count)
     set_aside = {int(i): "no signal (power ≤ 0)" for i in np.flatnonzero(p_all <= 0.0)}
+    gain_problem = unusable_gain(arr_all)
+    if gain_problem is not None:
+        return RssSolverResult(False, METHOD, gain_problem, set_aside=set_aside)
     use = np.flatnonzero(p_all > 0.0)
     if use.size < 3:
         return RssSolverResult(
@@ -159,10 +171,22 @@ def solve_trilateration(
         evaluations = 1
     else:
         lo, hi = (0.0, z_top) if z_range_m is None else (float(z_range_m[0]), min(float(z_range_m[1]), z_top))
-        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ValueError("z_range_m must be a finite (low, high) below the LED plane")
+        if not lo < hi:
+            return RssSolverResult(
+                False,
+                METHOD,
+                "empty z range: no candidate height lies below the LED plane",
+                set_aside=set_aside,
+            )
         grid = np.linspace(lo, hi, _Z_GRID_POINTS)
         _, costs = height_profile(arr, p, grid)
+        finite = np.isfinite(costs)
+        if not finite.any():
+            return _numerical_failure(arr, p, use, float(grid[0]), set_aside)
+        if not finite.all():  # never pick a NaN cost (np.argmin would: NaN compares as the minimum)
+            costs = np.where(finite, costs, np.inf)
         k = int(np.argmin(costs))
         a, b = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
 
@@ -174,12 +198,48 @@ def solve_trilateration(
         pos_g, cost_g = height_profile(arr, p, np.array([z_best]))
         pos, cost = pos_g[0], float(cost_g[0])
         evaluations = grid.size + int(refined.nfev) + 1
+    if not (np.all(np.isfinite(pos)) and math.isfinite(cost)):
+        return _numerical_failure(arr, p, use, float(pos[2]), set_aside)
+    residual = math.sqrt(cost / use.size)
+    mean_distance = float(np.mean(np.linalg.norm(arr.positions_m - pos, axis=1)))
+    if residual > MAX_RELATIVE_RESIDUAL * mean_distance:
+        return RssSolverResult(
+            False,
+            METHOD,
+            f"the powers imply ranges no position fits: RMS distance residual {residual:.3g} m at the best "
+            f"position, against a mean distance of {mean_distance:.3g} m to the LEDs (powers in the wrong "
+            "unit, or LEDs' gains wrong?)",
+            residual=residual,
+            iterations=1,
+            function_evaluations=evaluations,
+            set_aside=set_aside,
+        )
     return RssSolverResult(
         success=True,
         method=METHOD,
         position_m=pos,
-        residual=math.sqrt(cost / use.size),
+        residual=residual,
         iterations=1,
         function_evaluations=evaluations,
         set_aside=set_aside,
     )
+
+
+def _numerical_failure(
+    arr: LedArrays, p: FloatArray, use: NDArray[np.intp], z_m: float, set_aside: dict[int, str]
+) -> RssSolverResult:
+    """The no-fix for non-finite Lambertian distances or positions, naming the LEDs whose range failed.
+
+    ``arr`` and ``p`` are the LEDs with signal; ``use`` maps them back to the caller's LED indices.
+    """
+    h = arr.positions_m[:, 2] - z_m
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        d = lambertian_distance(p, arr.gains_k, arr.orders_m, h)
+    bad = np.flatnonzero(~np.isfinite(d))
+    which = (
+        f"the Lambertian distance (K h^(m+1) / P)^(1/(m+3)) of LED index {', '.join(str(int(use[i])) for i in bad)} "
+        "is not finite (power too small for its gain)"
+        if bad.size
+        else "the linear trilateration gave a non-finite position"
+    )
+    return RssSolverResult(False, METHOD, f"numerical failure: {which}", set_aside=set_aside)

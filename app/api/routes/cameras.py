@@ -5,6 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Response, status
 
 from app.api.deps import AdminKey, DbId, PageQueryDep, SessionDep, ViewerKey
+from app.api.http_semantics import add_head_routes
 from app.api.schemas.cameras import (
     CameraProfileCreate,
     CameraProfileRead,
@@ -34,12 +35,12 @@ def create_profile(body: CameraProfileCreate, session: SessionDep, _key: AdminKe
     return CameraProfileRead.model_validate(camera_service.create_camera_profile(session, body.model_dump()))
 
 
-@profiles.get("/{profile_id}", response_model=CameraProfileRead, summary="Read a camera profile")
+@profiles.get("/{profile_id:id}", response_model=CameraProfileRead, summary="Read a camera profile")
 def get_profile(profile_id: DbId, session: SessionDep, _key: ViewerKey) -> CameraProfileRead:
     return CameraProfileRead.model_validate(camera_service.get_camera_profile(session, profile_id))
 
 
-@profiles.patch("/{profile_id}", response_model=CameraProfileRead, summary="Change a camera profile")
+@profiles.patch("/{profile_id:id}", response_model=CameraProfileRead, summary="Change a camera profile")
 def update_profile(
     profile_id: DbId, body: CameraProfileUpdate, session: SessionDep, _key: AdminKey
 ) -> CameraProfileRead:
@@ -47,7 +48,9 @@ def update_profile(
     return CameraProfileRead.model_validate(changed)
 
 
-@profiles.delete("/{profile_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Delete a camera profile")
+@profiles.delete(
+    "/{profile_id:id}", status_code=status.HTTP_204_NO_CONTENT, summary="Delete a camera profile"
+)
 def delete_profile(profile_id: DbId, session: SessionDep, _key: AdminKey) -> Response:
     camera_service.delete_camera_profile(session, profile_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
@@ -65,18 +68,22 @@ def create_rig(body: StereoRigCreate, session: SessionDep, _key: AdminKey) -> St
     return StereoRigRead.model_validate(camera_service.create_stereo_rig(session, body.model_dump()))
 
 
-@rigs.get("/{rig_id}", response_model=StereoRigRead, summary="Read a stereo rig")
+@rigs.get("/{rig_id:id}", response_model=StereoRigRead, summary="Read a stereo rig")
 def get_rig(rig_id: DbId, session: SessionDep, _key: ViewerKey) -> StereoRigRead:
     return StereoRigRead.model_validate(camera_service.get_stereo_rig(session, rig_id))
 
 
-@rigs.patch("/{rig_id}", response_model=StereoRigRead, summary="Change a stereo rig")
+@rigs.patch("/{rig_id:id}", response_model=StereoRigRead, summary="Change a stereo rig")
 def update_rig(rig_id: DbId, body: StereoRigUpdate, session: SessionDep, _key: AdminKey) -> StereoRigRead:
     changed = camera_service.update_stereo_rig(session, rig_id, body.model_dump(exclude_unset=True))
     return StereoRigRead.model_validate(changed)
 
 
-@rigs.delete("/{rig_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Delete a stereo rig")
+@rigs.delete("/{rig_id:id}", status_code=status.HTTP_204_NO_CONTENT, summary="Delete a stereo rig")
 def delete_rig(rig_id: DbId, session: SessionDep, _key: AdminKey) -> Response:
     camera_service.delete_stereo_rig(session, rig_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+add_head_routes(profiles)
+add_head_routes(rigs)

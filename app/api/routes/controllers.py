@@ -5,6 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Response, status
 
 from app.api.deps import AdminKey, DbId, PageQueryDep, SessionDep
+from app.api.http_semantics import add_head_routes
 from app.api.schemas.common import Page
 from app.api.schemas.controllers import ControllerCreate, ControllerRead, ControllerUpdate
 from app.services import controllers as controller_service
@@ -26,12 +27,12 @@ def create_controller(body: ControllerCreate, session: SessionDep, _key: AdminKe
     return ControllerRead.model_validate(controller_service.create_controller(session, body.model_dump()))
 
 
-@router.get("/{controller_id}", response_model=ControllerRead, summary="Read a controller")
+@router.get("/{controller_id:id}", response_model=ControllerRead, summary="Read a controller")
 def get_controller(controller_id: DbId, session: SessionDep, _key: AdminKey) -> ControllerRead:
     return ControllerRead.model_validate(controller_service.get_controller(session, controller_id))
 
 
-@router.patch("/{controller_id}", response_model=ControllerRead, summary="Change a controller")
+@router.patch("/{controller_id:id}", response_model=ControllerRead, summary="Change a controller")
 def update_controller(
     controller_id: DbId, body: ControllerUpdate, session: SessionDep, _key: AdminKey
 ) -> ControllerRead:
@@ -42,8 +43,11 @@ def update_controller(
 
 
 @router.delete(
-    "/{controller_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Remove a controller no LED uses"
+    "/{controller_id:id}", status_code=status.HTTP_204_NO_CONTENT, summary="Remove a controller no LED uses"
 )
 def delete_controller(controller_id: DbId, session: SessionDep, _key: AdminKey) -> Response:
     controller_service.delete_controller(session, controller_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+add_head_routes(router)

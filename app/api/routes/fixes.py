@@ -8,6 +8,7 @@ from fastapi import APIRouter, File, Form, UploadFile
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 
+import app.api.http_semantics  # noqa: F401 -- registers the {…:id} path convertor used below
 from app.algorithms.camera.pipeline import CameraSpec, ImuReading
 from app.algorithms.photodiode.channel import Receiver
 from app.algorithms.photodiode.pipeline import PdOptions, SampleStream
@@ -17,7 +18,8 @@ from app.api.schemas.fixes import FixRead
 from app.api.schemas.pd_fixes import PdFixRequest
 from app.services import camera_fixes, pd_fixes
 
-router = APIRouter(prefix="/venues/{venue_id}/fixes", tags=["fixes"])
+#: ``{venue_id:id}`` matches digits only, as on every venue route: a non-numeric venue id is 404
+router = APIRouter(prefix="/venues/{venue_id:id}/fixes", tags=["fixes"])
 
 
 @router.post(
@@ -25,8 +27,9 @@ router = APIRouter(prefix="/venues/{venue_id}/fixes", tags=["fixes"])
     response_model=FixRead,
     summary="Fix from a camera frame of rolling-shutter LED beacons",
     description=(
-        "Multipart body: `frame` (JPEG, PNG, or raw 8-bit grey with `width_px`/`height_px` in params) and "
-        "`params`, a JSON object (`CameraFixRequest`). A frame in which nothing decodes is a 200 with "
+        "Multipart body with two parts: `frame` (JPEG, PNG, or raw 8-bit grey with `width_px`/`height_px` "
+        "in params) and `params`, a JSON object (`CameraFixRequest`: `camera_profile_id` or an inline "
+        "`camera`, optional `imu`, method choices). A frame in which nothing decodes is a 200 with "
         "`position: null` and `no_fix_reason`."
     ),
 )
@@ -35,8 +38,13 @@ def camera_fix(
     session: SessionDep,
     settings: SettingsDep,
     _key: DeviceKey,
-    frame: Annotated[UploadFile, File(description="The camera frame.")],
-    params: Annotated[str, Form(description="CameraFixRequest as JSON.")] = "{}",
+    frame: Annotated[
+        UploadFile, File(description="The camera frame: JPEG, PNG, or raw 8-bit grey (row-major bytes).")
+    ],
+    params: Annotated[
+        str,
+        Form(description="The fix request as a JSON object (`CameraFixRequest`): the camera and the IMU."),
+    ],
 ) -> FixRead:
     try:
         request = CameraFixRequest.model_validate_json(params)

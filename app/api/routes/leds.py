@@ -12,15 +12,16 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import TypeAdapter, ValidationError
 from sqlalchemy.orm import Session
 
-from app.api.deps import AdminKey, DbId, PreconditionsDep, SessionDep, SettingsDep, ViewerKey, map_etag
+from app.api.deps import AdminKey, DbId, SessionDep, SettingsDep, ViewerKey
+from app.api.http_semantics import ConditionsDep, add_head_routes, map_etag
 from app.api.schemas.leds import LedCreate, LedMapPut, LedMapRead, LedRead, LedUpdate
 from app.api.schemas.pd_fixes import CalibrationRead, CalibrationRequest
 from app.errors import InvalidInput, UnsupportedMediaType
 from app.services import leds as led_service
 from app.services.led_csv import leds_to_csv, parse_led_csv
-from app.services.venues import get_venue, precondition_failed
+from app.services.venues import get_venue, locked_map
 
-router = APIRouter(prefix="/venues/{venue_id}/leds", tags=["leds"])
+router = APIRouter(prefix="/venues/{venue_id:id}/leds", tags=["leds"])
 
 _LED_MAP_BODY = {
     "requestBody": {
@@ -40,6 +41,11 @@ _LED_MAP_BODY = {
 _PRECONDITION_FAILED: dict[int | str, dict[str, Any]] = {
     412: {"description": "If-Match or If-None-Match failed: the map is not (or is) at that version"}
 }
+#: a conditional read: 304 while If-None-Match names the representation's ETag, 412 for a stale If-Match
+_CONDITIONAL_READ: dict[int | str, dict[str, Any]] = {
+    304: {"description": "Not modified (If-None-Match names the current ETag)"},
+    **_PRECONDITION_FAILED,
+}
 
 
 def _map_read(venue_id: int, map_version: int, leds: list[Any]) -> LedMapRead:
@@ -52,24 +58,21 @@ def _map_read(venue_id: int, map_version: int, leds: list[Any]) -> LedMapRead:
     "",
     response_model=LedMapRead,
     summary="Read (export) the LED map",
-    responses={
-        200: {"content": {"text/csv": {}}},
-        304: {"description": "Not modified (If-None-Match)"},
-        **_PRECONDITION_FAILED,
-    },
+    description='ETag `"m<map_version>-json"` for JSON, `"m<map_version>-csv"` for CSV; either works in a '
+    "write's If-Match.",
+    responses={200: {"content": {"text/csv": {}}}, **_CONDITIONAL_READ},
 )
 def get_led_map(
     venue_id: DbId,
     session: SessionDep,
     _key: ViewerKey,
-    conditions: PreconditionsDep,
+    conditions: ConditionsDep,
     format: Annotated[Literal["json", "csv"], Query(description="Export format.")] = "json",
 ) -> Response:
     venue, leds = led_service.get_led_map(session, venue_id)
-    etag = map_etag(venue.map_version)
-    if conditions.if_match_fails(venue.map_version):  # RFC 9110 §13.2.2: If-Match first, for any method
-        raise precondition_failed(venue_id, venue.map_version, conditions)
-    if conditions.if_none_match_fails(venue.map_version):  # "*" or the current ETag (weakly compared)
+    etag = map_etag(venue.map_version, format)
+    what = f"the LED map of venue {venue_id}"
+    if conditions.not_modified(what=what, map_version=venue.map_version, representation=format):
         return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers={"ETag": etag})
     if format == "csv":
         return Response(
@@ -98,14 +101,18 @@ async def replace_led_map(
     session: SessionDep,
     settings: SettingsDep,
     _key: AdminKey,
-    conditions: PreconditionsDep,
+    conditions: ConditionsDep,
 ) -> LedMapRead:
     raw = await request.body()
     content_type = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
     max_leds = settings.max_leds_per_venue
     leds = await run_in_threadpool(_parse_led_map_body, raw, content_type, session, venue_id, max_leds)
     venue, stored = await run_in_threadpool(
-        partial(led_service.replace_led_map, max_leds=max_leds), session, venue_id, leds, conditions
+        partial(led_service.replace_led_map, max_leds=max_leds),
+        session,
+        venue_id,
+        leds,
+        conditions.for_write(),
     )
     response.headers["ETag"] = map_etag(venue.map_version)
     return _map_read(venue_id, venue.map_version, stored)
@@ -171,12 +178,12 @@ def create_led(
     session: SessionDep,
     settings: SettingsDep,
     _key: AdminKey,
-    conditions: PreconditionsDep,
+    conditions: ConditionsDep,
 ) -> LedRead:
-    led = led_service.create_led(
-        session, venue_id, body.model_dump(), conditions, max_leds=settings.max_leds_per_venue
+    led, map_version = led_service.create_led(
+        session, venue_id, body.model_dump(), conditions.for_write(), max_leds=settings.max_leds_per_venue
     )
-    response.headers["ETag"] = map_etag(led.venue.map_version)
+    response.headers["ETag"] = map_etag(map_version)
     return LedRead.model_validate(led)
 
 
@@ -192,7 +199,7 @@ def calibrate_leds(
     body: CalibrationRequest,
     session: SessionDep,
     _key: AdminKey,
-    conditions: PreconditionsDep,
+    conditions: ConditionsDep,
     response: Response,
 ) -> CalibrationRead:
     from app.services import pd_fixes
@@ -204,22 +211,45 @@ def calibrate_leds(
         )
         for p in body.survey
     ]
-    result = pd_fixes.calibrate_venue(
-        session, venue_id, survey, fov_deg=body.fov_deg, apply=body.apply, if_match=conditions
-    )
+    preconditions = conditions.for_write()
+    # The map stays locked from before the LEDs are read until the fit is stored, so the fit is made
+    # from the map it is stored in (a concurrent write waits; none can slip in between): 412/404 come
+    # first, and a write without If-Match is serialised, never refused.
+    with locked_map(session, venue_id, preconditions):
+        result = pd_fixes.calibrate_venue(
+            session, venue_id, survey, fov_deg=body.fov_deg, apply=body.apply, if_match=preconditions
+        )
+        session.rollback()  # ends the transaction if nothing was stored (calibrate_venue commits a fit)
     response.headers["ETag"] = map_etag(result.map_version)
     return CalibrationRead.model_validate(result)
 
 
-@router.get("/{led_id}", response_model=LedRead, summary="Read one LED")
-def get_led(venue_id: DbId, led_id: DbId, session: SessionDep, _key: ViewerKey) -> LedRead:
-    return LedRead.model_validate(led_service.get_led(session, venue_id, led_id))
+@router.get(
+    "/{led_id:id}",
+    response_model=LedRead,
+    summary="Read one LED",
+    description='ETag `"m<map_version>-json"`: the version of the map the LED is in; send it back in a '
+    "PATCH's or DELETE's If-Match.",
+    responses=_CONDITIONAL_READ,
+)
+def get_led(
+    venue_id: DbId, led_id: DbId, session: SessionDep, _key: ViewerKey, conditions: ConditionsDep
+) -> Response:
+    led, map_version = led_service.read_led(session, venue_id, led_id)
+    etag = map_etag(map_version)
+    what = f"LED {led_id} of venue {venue_id}"
+    if conditions.not_modified(what=what, map_version=map_version, representation="json"):
+        return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers={"ETag": etag})
+    body = LedRead.model_validate(led)
+    return Response(body.model_dump_json(), media_type="application/json", headers={"ETag": etag})
 
 
 @router.patch(
-    "/{led_id}",
+    "/{led_id:id}",
     response_model=LedRead,
     summary="Change one LED (If-Match optional)",
+    description="A change that changes nothing keeps the map version (and its ETags); a stale If-Match is "
+    "412 for it all the same.",
     responses=_PRECONDITION_FAILED,
 )
 def update_led(
@@ -229,22 +259,25 @@ def update_led(
     response: Response,
     session: SessionDep,
     _key: AdminKey,
-    conditions: PreconditionsDep,
+    conditions: ConditionsDep,
 ) -> LedRead:
     changes = body.model_dump(exclude_unset=True)
-    led = led_service.update_led(session, venue_id, led_id, changes, conditions)
-    response.headers["ETag"] = map_etag(led.venue.map_version)
+    led, map_version = led_service.update_led(session, venue_id, led_id, changes, conditions.for_write())
+    response.headers["ETag"] = map_etag(map_version)
     return LedRead.model_validate(led)
 
 
 @router.delete(
-    "/{led_id}",
+    "/{led_id:id}",
     status_code=status.HTTP_204_NO_CONTENT,
     summary="Remove one LED (If-Match optional)",
     responses=_PRECONDITION_FAILED,
 )
 def delete_led(
-    venue_id: DbId, led_id: DbId, session: SessionDep, _key: AdminKey, conditions: PreconditionsDep
+    venue_id: DbId, led_id: DbId, session: SessionDep, _key: AdminKey, conditions: ConditionsDep
 ) -> Response:
-    led_service.delete_led(session, venue_id, led_id, conditions)
+    led_service.delete_led(session, venue_id, led_id, conditions.for_write())
     return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+add_head_routes(router)

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter, Response, status
 
-from app.api.deps import AdminKey, DbId, PreconditionsDep, SessionDep, ViewerKey, map_etag
+from app.api.deps import AdminKey, DbId, SessionDep, ViewerKey
+from app.api.http_semantics import ConditionsDep, add_head_routes, map_etag
 from app.api.schemas.leds import beacon_key
 from app.api.schemas.navigation import (
     PathEdgeIn,
@@ -17,7 +18,7 @@ from app.api.schemas.navigation import (
 )
 from app.services import navigation
 
-router = APIRouter(prefix="/venues/{venue_id}", tags=["navigation"])
+router = APIRouter(prefix="/venues/{venue_id:id}", tags=["navigation"])
 
 
 def _graph_read(stored: navigation.StoredGraph) -> PathGraphRead:
@@ -34,11 +35,24 @@ def _graph_read(stored: navigation.StoredGraph) -> PathGraphRead:
     )
 
 
-@router.get("/paths", response_model=PathGraphRead, summary="Read the venue's path graph")
-def get_paths(venue_id: DbId, session: SessionDep, _key: ViewerKey, response: Response) -> PathGraphRead:
+@router.get(
+    "/paths",
+    response_model=PathGraphRead,
+    summary="Read the venue's path graph",
+    description='ETag `"m<map_version>-json"` (the graph is versioned with the LED map).',
+    responses={
+        304: {"description": "Not modified (If-None-Match names the current ETag)"},
+        412: {"description": "If-Match names no current ETag"},
+    },
+)
+def get_paths(venue_id: DbId, session: SessionDep, _key: ViewerKey, conditions: ConditionsDep) -> Response:
     stored = navigation.get_path_graph(session, venue_id)
-    response.headers["ETag"] = map_etag(stored.map_version)
-    return _graph_read(stored)
+    etag = map_etag(stored.map_version)
+    what = f"the path graph of venue {venue_id}"
+    if conditions.not_modified(what=what, map_version=stored.map_version, representation="json"):
+        return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers={"ETag": etag})
+    body = _graph_read(stored)
+    return Response(body.model_dump_json(), media_type="application/json", headers={"ETag": etag})
 
 
 @router.put(
@@ -49,7 +63,7 @@ def put_paths(
     body: PathGraphPut,
     session: SessionDep,
     _key: AdminKey,
-    conditions: PreconditionsDep,
+    conditions: ConditionsDep,
     response: Response,
 ) -> PathGraphRead:
     stored = navigation.put_path_graph(
@@ -57,7 +71,7 @@ def put_paths(
         venue_id,
         [n.model_dump() for n in body.nodes],
         [e.model_dump() for e in body.edges],
-        conditions,
+        conditions.for_write(),
     )
     response.headers["ETag"] = map_etag(stored.map_version)
     return _graph_read(stored)
@@ -69,9 +83,9 @@ def put_paths(
     summary="Build the path graph from the LED grid (Paper A's safe paths)",
 )
 def generate_paths(
-    venue_id: DbId, session: SessionDep, _key: AdminKey, conditions: PreconditionsDep, response: Response
+    venue_id: DbId, session: SessionDep, _key: AdminKey, conditions: ConditionsDep, response: Response
 ) -> PathGraphRead:
-    stored = navigation.generate_from_led_grid(session, venue_id, conditions)
+    stored = navigation.generate_from_led_grid(session, venue_id, conditions.for_write())
     response.headers["ETag"] = map_etag(stored.map_version)
     return _graph_read(stored)
 
@@ -117,3 +131,6 @@ def plan_route(venue_id: DbId, body: RouteRequest, session: SessionDep, _key: Vi
         ],
         geojson=route.to_geojson() if body.geojson else None,
     )
+
+
+add_head_routes(router)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, status
 
 from app.api.deps import AdminKey, DbId, PageQueryDep, SessionDep, ViewerKey
+from app.api.http_semantics import add_head_routes
 from app.api.schemas.common import Page
 from app.api.schemas.venues import VenueCreate, VenueRead, VenueUpdate
 from app.services import venues as venue_service
@@ -22,19 +23,22 @@ def create_venue(body: VenueCreate, session: SessionDep, _key: AdminKey) -> Venu
     return VenueRead.model_validate(venue_service.create_venue(session, body.model_dump()))
 
 
-@router.get("/{venue_id}", response_model=VenueRead, summary="Read a venue")
+@router.get("/{venue_id:id}", response_model=VenueRead, summary="Read a venue")
 def get_venue(venue_id: DbId, session: SessionDep, _key: ViewerKey) -> VenueRead:
     return VenueRead.model_validate(venue_service.get_venue(session, venue_id))
 
 
-@router.patch("/{venue_id}", response_model=VenueRead, summary="Change a venue")
+@router.patch("/{venue_id:id}", response_model=VenueRead, summary="Change a venue")
 def update_venue(venue_id: DbId, body: VenueUpdate, session: SessionDep, _key: AdminKey) -> VenueRead:
     changes = body.model_dump(exclude_unset=True)
     return VenueRead.model_validate(venue_service.update_venue(session, venue_id, changes))
 
 
 @router.delete(
-    "/{venue_id}", status_code=status.HTTP_204_NO_CONTENT, summary="Delete a venue with its LEDs and paths"
+    "/{venue_id:id}", status_code=status.HTTP_204_NO_CONTENT, summary="Delete a venue with its LEDs and paths"
 )
 def delete_venue(venue_id: DbId, session: SessionDep, _key: AdminKey) -> None:
     venue_service.delete_venue(session, venue_id)
+
+
+add_head_routes(router)

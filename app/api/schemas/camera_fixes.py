@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from datetime import datetime
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
+from app.algorithms.camera.limits import MAX_ABS_GRAVITY_M_S2
 from app.api.schemas.cameras import CameraFields
 from app.api.schemas.common import InputModel
 
@@ -27,13 +29,23 @@ class ImuReadingIn(InputModel):
     heading_deg: float | None = Field(None, ge=-360, le=720)
     pitch_deg: float | None = Field(None, ge=-90, le=90)
     roll_deg: float | None = Field(None, ge=-180, le=180)
-    gravity: list[float] | None = Field(None, min_length=3, max_length=3)
+    gravity: list[Annotated[float, Field(ge=-MAX_ABS_GRAVITY_M_S2, le=MAX_ABS_GRAVITY_M_S2)]] | None = Field(
+        None,
+        min_length=3,
+        max_length=3,
+        description=(
+            f"Accelerometer reading at rest, device frame; each component within ±{MAX_ABS_GRAVITY_M_S2:g} "
+            "(phone accelerometers saturate at ±16 g ≈ 157 m/s²). Only its direction is used (m/s², g or a "
+            "unit vector all work); its length must be at least 0.001."
+        ),
+    )
 
     @model_validator(mode="after")
     def _one_tilt(self) -> ImuReadingIn:
         if self.gravity is not None and (self.pitch_deg is not None or self.roll_deg is not None):
             raise ValueError("give pitch_deg/roll_deg or gravity, not both")
-        if self.gravity is not None and sum(g * g for g in self.gravity) < 1e-6:
+        # math.hypot scales internally: its length neither overflows nor underflows
+        if self.gravity is not None and math.hypot(*self.gravity) < 1e-3:
             raise ValueError("gravity must not be the zero vector")
         return self
 

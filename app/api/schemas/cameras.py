@@ -7,6 +7,12 @@ from typing import Annotated, Literal
 
 from pydantic import AfterValidator, Field, model_validator
 
+from app.algorithms.camera.limits import (
+    EXPOSURE_RANGE_US,
+    FOCAL_TO_SIDE_RANGE,
+    MAX_ABS_DISTORTION,
+    ROW_TIME_RANGE_US,
+)
 from app.api.schemas.common import InputModel, ReadModel, RecordId, RecordName, RotationMatrix, UpdateModel
 
 #: A phone's rear camera: camera x = device x, camera y = -device y, camera z = -device z
@@ -18,6 +24,10 @@ IDENTITY = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
 def check_distortion(coefficients: list[float]) -> list[float]:
     if len(coefficients) not in (0, 4, 5, 8, 12, 14):
         raise ValueError("OpenCV takes 0, 4, 5, 8, 12 or 14 distortion coefficients")
+    if any(not abs(c) <= MAX_ABS_DISTORTION for c in coefficients):
+        raise ValueError(
+            f"distortion coefficients must lie within ±{MAX_ABS_DISTORTION:g} (calibrated lenses stay far inside)"
+        )
     return coefficients
 
 
@@ -29,14 +39,61 @@ def _check_baseline(translation: list[float]) -> list[float]:
 
 # --- one type per field, shared by the create and update schemas ----------------------------------------
 
-ImageSide = Annotated[int, Field(ge=8, le=20_000)]
-FocalLength = Annotated[float, Field(gt=0, le=1e6)]
-PrincipalPoint = float
-Distortion = Annotated[
-    list[float], Field(description="OpenCV order k1 k2 p1 p2 [k3 …]."), AfterValidator(check_distortion)
+_FOCAL_LO, _FOCAL_HI = FOCAL_TO_SIDE_RANGE
+
+ImageSide = Annotated[
+    int,
+    Field(ge=8, le=20_000, description="Image side (px): 8 px to 20 000 px (a 400 MP sensor's long side)."),
 ]
-RowTime = Annotated[float, Field(gt=0, le=1000, description="Rolling-shutter time between rows (µs).")]
-Exposure = Annotated[float, Field(gt=0, le=1e6)]
+FocalLength = Annotated[
+    float,
+    Field(
+        gt=0,
+        le=1e6,
+        description=(
+            f"Focal length (px). Must lie within {_FOCAL_LO:g}–{_FOCAL_HI:g} × the image side along the same "
+            "axis (fx against width_px, fy against height_px): a 169° to 0.6° field of view, the range of "
+            "pinhole lenses (phones: 0.3–7 ×)."
+        ),
+    ),
+]
+PrincipalPoint = Annotated[
+    float, Field(description="Principal point (px); must lie inside the image (0 … width_px or height_px).")
+]
+Distortion = Annotated[
+    list[float],
+    Field(
+        description=(
+            "OpenCV order k1 k2 p1 p2 [k3 …]; 0, 4, 5, 8, 12 or 14 coefficients, each within "
+            f"±{MAX_ABS_DISTORTION:g} (calibrated lenses stay within ±10 for k1–k3 and a few hundred for the "
+            "rational terms; larger values overflow the undistortion)."
+        )
+    ),
+    AfterValidator(check_distortion),
+]
+RowTime = Annotated[
+    float,
+    Field(
+        ge=ROW_TIME_RANGE_US[0],
+        le=ROW_TIME_RANGE_US[1],
+        description=(
+            f"Rolling-shutter time between rows (µs), {ROW_TIME_RANGE_US[0]:g}–{ROW_TIME_RANGE_US[1]:g}: phone "
+            "sensors read a row in 5–45 µs and no rolling shutter is outside this range (a value outside is "
+            "a unit error: s or ns)."
+        ),
+    ),
+]
+Exposure = Annotated[
+    float,
+    Field(
+        ge=EXPOSURE_RANGE_US[0],
+        le=EXPOSURE_RANGE_US[1],
+        description=(
+            f"Exposure time (µs), {EXPOSURE_RANGE_US[0]:g}–{EXPOSURE_RANGE_US[1]:g}: a rolling shutter "
+            "exposes at least about one row time and at most a 1 s night-mode exposure."
+        ),
+    ),
+]
 ReadoutAxis = Annotated[
     Literal["rows", "columns"],
     Field(description="'rows': the shutter reads image rows (v) in turn; 'columns' for sideways sensors."),
@@ -75,6 +132,19 @@ class CameraFields(InputModel):
     def _principal_point_inside(self) -> CameraFields:
         if not (0 <= self.cx_px <= self.width_px and 0 <= self.cy_px <= self.height_px):
             raise ValueError("the principal point (cx_px, cy_px) must lie inside the image")
+        return self
+
+    @model_validator(mode="after")
+    def _focal_lengths_of_a_lens(self) -> CameraFields:
+        for name, focal, side in (
+            ("fx_px", self.fx_px, self.width_px),
+            ("fy_px", self.fy_px, self.height_px),
+        ):
+            if not _FOCAL_LO * side <= focal <= _FOCAL_HI * side:
+                raise ValueError(
+                    f"{name} = {focal:g} px must lie within {_FOCAL_LO:g}–{_FOCAL_HI:g} × the image side "
+                    f"({side} px): no pinhole lens has that field of view"
+                )
         return self
 
 

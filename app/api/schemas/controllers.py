@@ -36,8 +36,17 @@ Address = Annotated[
     Field(max_length=500, examples=["/dev/ttyUSB0", "socket://10.0.0.7:4001"]),
     AfterValidator(_check_address),
 ]
+#: one transport setting's value: what pyserial's port settings are (a number, a word, a flag or null)
+SettingValue = str | int | float | bool | None
+#: most settings a controller may carry (pyserial has about a dozen)
+MAX_SETTINGS = 64
 TransportSettings = Annotated[
-    dict[str, Any], Field(description="Transport settings, e.g. {'baudrate': 115200, 'timeout_s': 1}.")
+    dict[str, SettingValue],
+    Field(
+        max_length=MAX_SETTINGS,
+        description="Transport settings, e.g. {'baudrate': 115200, 'timeout_s': 1}: names to numbers, "
+        "words, flags or null (no nested objects or lists).",
+    ),
 ]
 
 

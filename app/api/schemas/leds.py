@@ -8,12 +8,18 @@ Each LED field has one type below (``XMetres``, ``Diameter`` …) used by both :
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated
+from typing import Annotated, Any
 
 from pydantic import Field, model_validator
 
 from app.api.schemas.common import InputModel, ReadModel, RecordId, UnitVector3, UpdateModel
-from app.services.beacons import BEACON_VALUE_MIN, BeaconScheme, check_beacon_value
+from app.services.beacons import (
+    BEACON_VALUE_MAX,
+    BEACON_VALUE_MIN,
+    BEACON_VALUE_RANGE,
+    BeaconScheme,
+    check_beacon_value,
+)
 
 #: largest CDMA code index an LED may carry (codes of up to 4096 chips)
 MAX_CDMA_CODE_INDEX = 4095
@@ -25,12 +31,20 @@ class Beacon(InputModel):
     """What the LED transmits: a scheme and its value (id, or tone frequency in Hz)."""
 
     scheme: BeaconScheme
-    value: int = Field(ge=BEACON_VALUE_MIN)
+    value: int = Field(ge=BEACON_VALUE_MIN, le=BEACON_VALUE_MAX)
 
     @model_validator(mode="after")
     def _value_in_range(self) -> Beacon:
         check_beacon_value(self.scheme, self.value)
         return self
+
+    @classmethod
+    def publish_rules(cls, schema: dict[str, Any]) -> None:
+        """Each scheme's value range, as the schema's ``oneOf`` (the schemes are distinct constants)."""
+        schema["oneOf"] = [
+            {"properties": {"scheme": {"const": scheme}, "value": {"minimum": low, "maximum": high}}}
+            for scheme, (low, high) in BEACON_VALUE_RANGE.items()
+        ]
 
 
 def beacon_key(beacon: Beacon | None) -> tuple[str, int] | None:
@@ -69,6 +83,15 @@ def _one_lambertian_spec(lambertian_order: float | None, half_power_angle_deg: f
         raise ValueError("give lambertian_order or half_power_angle_deg, not both")
 
 
+def _given(*names: str) -> dict[str, Any]:
+    """JSON Schema: every field in ``names`` is present and not null."""
+    return {"required": list(names), "properties": {name: {"not": {"type": "null"}} for name in names}}
+
+
+#: JSON Schema of :func:`_one_lambertian_spec`: not both a Lambertian order and a half-power angle
+_ONE_LAMBERTIAN_SPEC = {"not": _given("lambertian_order", "half_power_angle_deg")}
+
+
 class LedCreate(InputModel):
     label: Label = ""
     x_m: XMetres
@@ -92,6 +115,12 @@ class LedCreate(InputModel):
         if self.channel is not None and self.controller_id is None:
             raise ValueError("channel needs a controller_id")
         return self
+
+    @classmethod
+    def publish_rules(cls, schema: dict[str, Any]) -> None:
+        """The two cross-field rules above, as JSON Schema."""
+        channel_without_controller = {**_given("channel"), "not": _given("controller_id")}
+        schema["allOf"] = [_ONE_LAMBERTIAN_SPEC, {"not": channel_without_controller}]
 
 
 class LedUpdate(UpdateModel):
@@ -125,6 +154,10 @@ class LedUpdate(UpdateModel):
     def _consistent(self) -> LedUpdate:
         _one_lambertian_spec(self.lambertian_order, self.half_power_angle_deg)
         return self
+
+    @classmethod
+    def publish_rules(cls, schema: dict[str, Any]) -> None:
+        schema["allOf"] = [_ONE_LAMBERTIAN_SPEC]
 
 
 class LedRead(ReadModel):

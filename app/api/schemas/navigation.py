@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
-from app.api.schemas.common import InputModel, RecordId
+from app.api.schemas.common import InputModel, RecordId, require_visible
 from app.api.schemas.leds import Beacon
 
 #: the client's name of a path node, unique within the venue's graph
-NodeKey = Annotated[str, Field(min_length=1, max_length=100)]
+NodeKey = Annotated[str, Field(min_length=1, max_length=100), AfterValidator(require_visible)]
 #: a venue-frame floor coordinate (m)
 FloorX = Annotated[float, Field(description="Venue-frame x (m).")]
 FloorY = Annotated[float, Field(description="Venue-frame y (m).")]
@@ -53,7 +53,7 @@ class FixPosition(InputModel):
 
     model_config = ConfigDict(extra="ignore", allow_inf_nan=False)
 
-    position: dict[str, float]
+    position: dict[str, float] = Field(json_schema_extra={"required": ["x_m", "y_m"]})
 
     @model_validator(mode="after")
     def _has_xy(self) -> FixPosition:
@@ -67,7 +67,7 @@ class RouteTargetIn(InputModel):
 
     led_id: RecordId | None = None
     beacon: Beacon | None = None
-    node: str | None = Field(None, max_length=100)
+    node: NodeKey | None = None
     point: XY | None = None
 
     @model_validator(mode="after")

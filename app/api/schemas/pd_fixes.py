@@ -3,10 +3,19 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
+from app.algorithms.photodiode.limits import (
+    AREA_RANGE_M2,
+    CONCENTRATOR_INDEX_RANGE,
+    FILTER_GAIN_RANGE,
+    FOV_RANGE_DEG,
+    MAX_POWER,
+    RATE_RANGE_HZ,
+    RESPONSIVITY_RANGE_A_PER_W,
+)
 from app.algorithms.photodiode.pipeline import PowerReading
 from app.api.schemas.common import InputModel, ReadModel
 from app.api.schemas.leds import Beacon, beacon_key
@@ -18,10 +27,22 @@ class PowerMeasurement(InputModel):
     led_id: int | None = Field(None, ge=1, le=2**63 - 1)
     beacon: Beacon | None = None
     power: float = Field(
-        ge=0, description="W for physical LEDs; the calibrated unit for LEDs with a gain K. 0 = no signal."
+        ge=0,
+        le=MAX_POWER,
+        description=(
+            "W for physical LEDs; the calibrated unit for LEDs with a gain K. 0 = no signal. At most "
+            f"{MAX_POWER:g}: a photodiode receives well under 1 kW, and calibrated units (ADC counts, µW, nW) "
+            "stay far below this; larger values are unit errors and overflow the model."
+        ),
     )
     sigma: float | None = Field(
-        None, gt=0, description="1-σ noise of the power, same unit; enables weighting and the CRLB."
+        None,
+        gt=0,
+        le=MAX_POWER,
+        description=(
+            f"1-σ noise of the power, same unit (at most {MAX_POWER:g}, as the power); enables weighting "
+            "and the CRLB."
+        ),
     )
 
     @model_validator(mode="after")
@@ -39,24 +60,89 @@ class PowerMeasurement(InputModel):
 class SampleStreamIn(InputModel):
     """Raw photodiode samples; the LEDs' CDMA codes (cdma_code_index) separate them."""
 
-    sample_rate_hz: float = Field(gt=0, le=1e9)
-    chip_rate_hz: float = Field(gt=0, le=1e9)
-    values: list[float] = Field(min_length=2, max_length=2_000_000)
+    sample_rate_hz: float = Field(
+        ge=RATE_RANGE_HZ[0],
+        le=RATE_RANGE_HZ[1],
+        description=(
+            f"ADC sample rate, {RATE_RANGE_HZ[0]:g} Hz – {RATE_RANGE_HZ[1]:g} Hz (photodiode front ends); an "
+            "integer multiple of chip_rate_hz."
+        ),
+    )
+    chip_rate_hz: float = Field(
+        ge=RATE_RANGE_HZ[0],
+        le=RATE_RANGE_HZ[1],
+        description="CDMA chip rate of the LEDs; at most sample_rate_hz (a chip lasts at least one sample).",
+    )
+    values: list[Annotated[float, Field(ge=-MAX_POWER, le=MAX_POWER)]] = Field(
+        min_length=2,
+        max_length=2_000_000,
+        description=(
+            f"Samples in any linear unit (W, A, ADC counts), each within ±{MAX_POWER:g} (beyond it the "
+            "least-squares sums of the despreader overflow)."
+        ),
+    )
     code_scheme: Literal["walsh", "gold"] = "walsh"
     code_length: int = Field(8, ge=2, le=4096, description="Walsh: a power of two; Gold: 31, 63 or 127.")
     asynchronous: bool = Field(
         False, description="Search each code's phase (unsynchronised Gold-coded LEDs)."
     )
 
+    @model_validator(mode="after")
+    def _chip_at_least_one_sample(self) -> SampleStreamIn:
+        if self.chip_rate_hz > self.sample_rate_hz:
+            raise ValueError("chip_rate_hz must not exceed sample_rate_hz: a chip lasts at least one sample")
+        return self
+
 
 class ReceiverIn(InputModel):
-    area_m2: float = Field(1e-4, gt=0, le=1, description="Photodiode area (Paper C: 1 cm²).")
-    fov_deg: float = Field(90.0, gt=0, le=90, description="Field-of-view semi-angle.")
-    filter_gain: float = Field(1.0, gt=0)
-    concentrator_index: float | None = Field(
-        None, ge=1, description="Refractive index of an ideal CPC; none = no concentrator."
+    """The photodiode front end; each bound is the physical range of that part (app.algorithms.photodiode.limits)."""
+
+    area_m2: float = Field(
+        1e-4,
+        ge=AREA_RANGE_M2[0],
+        le=AREA_RANGE_M2[1],
+        description=(
+            f"Photodiode area (Paper C: 1 cm²), {AREA_RANGE_M2[0]:g}–{AREA_RANGE_M2[1]:g} m²: from a 30 µm "
+            "pixel to a 10 × 10 cm solar-cell receiver."
+        ),
     )
-    responsivity_a_per_w: float = Field(0.53, gt=0)
+    fov_deg: float = Field(
+        90.0,
+        ge=FOV_RANGE_DEG[0],
+        le=FOV_RANGE_DEG[1],
+        description=(
+            f"Field-of-view semi-angle, {FOV_RANGE_DEG[0]:g}–{FOV_RANGE_DEG[1]:g}°: narrower than 1° a receiver "
+            "sees an LED only when aimed at it; 90° is a bare photodiode."
+        ),
+    )
+    filter_gain: float = Field(
+        1.0,
+        ge=FILTER_GAIN_RANGE[0],
+        le=FILTER_GAIN_RANGE[1],
+        description=(
+            f"Optical filter transmission Ts (Paper C: 1), a fraction {FILTER_GAIN_RANGE[0]:g}–"
+            f"{FILTER_GAIN_RANGE[1]:g}: an optical-density-6 filter is the darkest that still passes light."
+        ),
+    )
+    concentrator_index: float | None = Field(
+        None,
+        ge=CONCENTRATOR_INDEX_RANGE[0],
+        le=CONCENTRATOR_INDEX_RANGE[1],
+        description=(
+            "Refractive index of an ideal CPC; none = no concentrator. "
+            f"{CONCENTRATOR_INDEX_RANGE[0]:g}–{CONCENTRATOR_INDEX_RANGE[1]:g}: real CPC materials are 1.3–2.5 "
+            "(PMMA 1.49, glass 1.5–1.9, ZnSe 2.4)."
+        ),
+    )
+    responsivity_a_per_w: float = Field(
+        0.53,
+        ge=RESPONSIVITY_RANGE_A_PER_W[0],
+        le=RESPONSIVITY_RANGE_A_PER_W[1],
+        description=(
+            f"O/E responsivity (A/W), {RESPONSIVITY_RANGE_A_PER_W[0]:g}–{RESPONSIVITY_RANGE_A_PER_W[1]:g}: "
+            "silicon PIN diodes 0.3–0.65, deep-UV diodes ~0.01, avalanche photodiodes with gain tens of A/W."
+        ),
+    )
 
 
 class PdAttitude(InputModel):
@@ -92,15 +178,26 @@ class PdFixRequest(InputModel):
 
 
 class SurveyPointIn(InputModel):
-    x_m: float
-    y_m: float
-    z_m: float
+    """A known receiver position (venue frame, m; it must lie inside the venue) and the powers seen there."""
+
+    x_m: float = Field(description="Venue-frame x (m), within the venue.")
+    y_m: float = Field(description="Venue-frame y (m), within the venue.")
+    z_m: float = Field(description="Venue-frame height (m), within the venue.")
     measurements: list[PowerMeasurement] = Field(min_length=1, max_length=1000)
 
 
 class CalibrationRequest(InputModel):
-    survey: list[SurveyPointIn] = Field(min_length=3, max_length=100_000)
-    fov_deg: float = Field(90.0, gt=0, le=90)
+    survey: list[SurveyPointIn] = Field(
+        min_length=3,
+        max_length=100_000,
+        description="Points inside the venue, each with the powers seen there.",
+    )
+    fov_deg: float = Field(
+        90.0,
+        ge=FOV_RANGE_DEG[0],
+        le=FOV_RANGE_DEG[1],
+        description=f"Receiver FOV semi-angle during the survey, {FOV_RANGE_DEG[0]:g}–{FOV_RANGE_DEG[1]:g}°.",
+    )
     apply: bool = Field(True, description="Store the fitted K and m in the LED map when every LED fits.")
 
 

@@ -7,13 +7,14 @@ from typing import Annotated
 
 from pydantic import Field
 
-from app.api.schemas.common import InputModel, ReadModel, RecordName, UpdateModel
+from app.api.schemas.common import FREE_TEXT, InputModel, ReadModel, RecordName, UpdateModel
 from app.services.beacons import BeaconScheme
 
 #: largest venue extent along any axis (m)
 MAX_EXTENT_M = 10_000
 
-Description = Annotated[str, Field(max_length=5000)]
+#: free text: the one text field that may hold tab, line feed and carriage return (no other control)
+Description = Annotated[str, Field(max_length=5000), FREE_TEXT]
 SizeX = Annotated[float, Field(gt=0, le=MAX_EXTENT_M, description="Extent along x (m).")]
 SizeY = Annotated[float, Field(gt=0, le=MAX_EXTENT_M, description="Extent along y (m).")]
 SizeZ = Annotated[float, Field(gt=0, le=MAX_EXTENT_M, description="Floor-to-ceiling height (m).")]
