@@ -45,7 +45,7 @@ Representation = Literal["json", "csv"]
 
 #: one entity-tag: optional weakness prefix, then a quoted opaque tag of etagc characters (RFC 9110 §8.8.3)
 _ENTITY_TAG = re.compile(r'(W/)?"([\x21\x23-\x7e\x80-\xff]*)"')
-#: the opaque tags :func:`map_etag` makes: a map version (1 … 2**63 - 1) and a representation
+#: the opaque tags :func:`map_etag` makes: a map version (1 … 2**53 - 1) and a representation
 _MAP_TAG = re.compile(r"m([1-9][0-9]{0,18})-(json|csv)")
 #: what may stand between (and around) the elements of a list: optional whitespace and commas (§5.6.1)
 _LIST_SEPARATOR = re.compile(r"[ \t]*(?:,[ \t]*)*")

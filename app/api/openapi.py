@@ -98,8 +98,7 @@ _DUPLICATE_NAME = "A {what} with this name already exists"
 SERVICE_ERRORS: dict[str, dict[int, str]] = {
     "createVenue": {409: _DUPLICATE_NAME.format(what="venue")},
     "updateVenue": {
-        409: _DUPLICATE_NAME.format(what="venue"),
-        422: "Invalid input, or the new size would leave LEDs or path nodes outside the venue",
+        409: "A venue with this name already exists, or the new size would leave LEDs or path nodes outside it",
     },
     "replaceLedMap": {
         409: "Two LEDs share a beacon, CDMA code or controller channel (or one is in use elsewhere)",

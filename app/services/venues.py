@@ -27,7 +27,7 @@ from sqlalchemy import delete, select, update
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import set_committed_value
 
-from app.errors import Conflict, InvalidInput, PreconditionFailed, PreconditionRequired
+from app.errors import Conflict, PreconditionFailed, PreconditionRequired
 from app.persistence.models import Venue
 from app.persistence.queries import ResultPage, get_or_404, not_found, paginate
 from app.services.unique_names import create_named, update_named
@@ -91,7 +91,10 @@ def create_venue(session: Session, fields: Mapping[str, Any]) -> Venue:
 
 
 def update_venue(session: Session, venue_id: int, changes: Mapping[str, Any]) -> Venue:
-    """Change a venue; a new size that would leave an LED or a path node outside it is refused (422).
+    """Change a venue; a new size that would leave an LED or a path node outside it is refused (409).
+
+    That is a conflict with the venue's stored contents (RFC 9110 §15.5.10), not a malformed request: the
+    same size is fine once the LEDs or nodes are moved.
 
     The map is locked while the change is checked and stored, so an LED written meanwhile cannot land
     outside the new size; the map version does not change (the venue record is not part of the map).
@@ -104,14 +107,14 @@ def _contents_fit(venue: Venue) -> None:
     if venue.path_graph is not None:
         nodes_out = [n.key for n in venue.path_graph.nodes if not led_inside_venue(venue, n.x_m, n.y_m, 0.0)]
         if nodes_out:
-            raise InvalidInput(
+            raise Conflict(
                 f"the new size would leave {len(nodes_out)} path node(s) outside the venue "
                 f"({', '.join(nodes_out[:10])}); PUT a path graph that fits first"
             )
     outside = [led for led in venue.leds if not led_inside_venue(venue, led.x_m, led.y_m, led.z_m)]
     if outside:
         labels = ", ".join(f"LED {led.id}" for led in outside[:10])
-        raise InvalidInput(
+        raise Conflict(
             f"the new size would leave {len(outside)} LED(s) outside the venue ({labels}); "
             "move or delete them first"
         )

@@ -342,7 +342,11 @@ def _cases() -> list[Case]:
     add(Case("venue patch: name null", "PATCH", "/v1/venues/{venue}", json={"name": None}))
     add(
         Case(
-            "venue patch: shrink so LEDs fall outside", "PATCH", "/v1/venues/{venue}", json={"size_x_m": 1.0}
+            "venue patch: shrink so LEDs fall outside",
+            "PATCH",
+            "/v1/venues/{venue}",
+            json={"size_x_m": 1.0},
+            status=409,  # a conflict with the stored LEDs, not a malformed request
         )
     )
     add(
@@ -351,6 +355,7 @@ def _cases() -> list[Case]:
             "PATCH",
             "/v1/venues/{venue}",
             json={"size_z_m": 2.0},
+            status=409,
         )
     )
 
@@ -395,13 +400,13 @@ def _cases() -> list[Case]:
 
     # ids and query parameters at the edges ---------------------------------------------------------------------
     # a number that no id can be: 422; a path segment that is not digits: no such route (any 4xx)
-    for label, raw in _rows({"0": "0", "2**63": str(2**63), "10**30": str(10**30), "of 5000 digits": "9" * 5000,
+    for label, raw in _rows({"0": "0", "2**53": str(2**53), "2**63-1": str(2**63 - 1), "2**63": str(2**63), "10**30": str(10**30), "of 5000 digits": "9" * 5000,
                        "-1": "-1", "1.5": "1.5", "1e3": "1e3", "abc": "abc", "NUL": "%00", "true": "true",
                        "' 1'": "%201"}):  # fmt: skip
         status = 422 if raw.isdigit() else None
         add(Case(f"venue id {label}", "PATCH", f"/v1/venues/{raw}", json={"description": "x"}, status=status))
         add(Case(f"LED id {label}", "DELETE", f"/v1/venues/{{venue}}/leds/{raw}", status=status))
-    for label, big_id in _rows({"2**31": 2**31, "2**53": 2**53, "2**63-1": 2**63 - 1}):
+    for label, big_id in _rows({"2**31": 2**31, "2**40": 2**40, "2**53-1": 2**53 - 1}):
         add(Case(f"venue id {label} (unknown)", "DELETE", f"/v1/venues/{big_id}", status=404))
         add(
             Case(

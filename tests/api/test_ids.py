@@ -1,7 +1,7 @@
-"""64-bit ids end to end: every id the API admits (1 … 2**63 - 1) is a 404 when unknown, never a 500.
+"""Ids end to end: every id the API admits (1 … 2**53 - 1, the I-JSON range) is a 404 when unknown, never a 500.
 
-PostgreSQL used to answer any id from 2**31 on with "integer out of range" (32-bit columns); ids past
-2**63 - 1 are refused at the boundary (422) before they reach a driver.
+PostgreSQL used to answer any id from 2**31 on with "integer out of range" (32-bit columns); the columns
+are 64-bit now, and ids past 2**53 - 1 are refused at the boundary (422) before they reach a driver.
 """
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ from tests.helpers.api import PIXEL_FRONT, assert_problem, led
 from tests.helpers.database import Database, Keys
 
 #: ids the API admits but no record has: past 32 bits, past float precision, the 64-bit maximum
-UNKNOWN_IDS = [2**31, 2**53, 2**53 + 1, 2**63 - 1]
+UNKNOWN_IDS = [2**31, 2**40, 2**53 - 1]
 #: ids past 64 bits: refused as input
-TOO_BIG_IDS = [2**63, 2**64, 10**30]
+TOO_BIG_IDS = [2**53, 2**63 - 1, 2**63, 2**64, 10**30]
 
 #: (method, path template, body): every route that addresses a record by id; {id} is the id under test
 ITEM_ROUTES: list[tuple[str, str, dict[str, Any] | None]] = [
@@ -110,8 +110,8 @@ def test_an_id_past_64_bits_inside_a_body_is_422(
 def test_records_with_ids_past_32_bits_are_served_in_full(
     client: TestClient, keys: Keys, database: Database
 ) -> None:
-    """Ids at 2**40, 2**53 + 1 and 2**63 - 1 stored in the database: read, changed and deleted exactly."""
-    venue_id, led_id, controller_id = 2**53 + 1, 2**63 - 1, 2**40
+    """Ids at 2**40, 2**52 + 1 and 2**53 - 1 stored in the database: read, changed and deleted exactly."""
+    venue_id, led_id, controller_id = 2**52 + 1, 2**53 - 1, 2**40
     with session_scope(make_session_factory(database.engine)) as session:
         session.add(Venue(id=venue_id, name="big", size_x_m=3.0, size_y_m=3.0, size_z_m=3.0))
         session.add(Controller(id=controller_id, name="box", address="loop://"))

@@ -89,7 +89,7 @@ def test_unknown_venue_is_404_everywhere(client: TestClient, keys: Keys) -> None
 def test_shrinking_a_venue_below_its_leds_is_refused(client: TestClient, keys: Keys, venue: dict) -> None:
     before = snapshot(client, keys, venue["id"])
     response = client.patch(f"/v1/venues/{venue['id']}", json={"size_x_m": 1.0}, headers=keys.admin)
-    assert_problem(response, 422, "outside the venue")
+    assert_problem(response, 409, "outside the venue")
     assert snapshot(client, keys, venue["id"]) == before
 
 

@@ -42,7 +42,7 @@ def test_schemathesis_finds_nothing(database: Database, tmp_path: Path) -> None:
             ],
             check=False, capture_output=True, text=True, timeout=MAX_TIME_S + 300, cwd=tmp_path,
         )  # fmt: skip
-    summary = result.stdout[-12000:]
+    summary = result.stdout[-60000:]
     assert result.returncode == 0, (
         f"schemathesis found problems ({database.backend}):\n{summary}\n{result.stderr[-3000:]}"
     )

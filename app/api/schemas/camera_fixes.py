@@ -10,7 +10,7 @@ from pydantic import Field, model_validator
 
 from app.algorithms.camera.limits import MAX_ABS_GRAVITY_M_S2
 from app.api.schemas.cameras import CameraFields
-from app.api.schemas.common import InputModel
+from app.api.schemas.common import MAX_DB_ID, InputModel
 
 
 class InlineCamera(CameraFields):
@@ -53,7 +53,7 @@ class ImuReadingIn(InputModel):
 class CameraFixRequest(InputModel):
     """The ``params`` part of ``POST /v1/venues/{venue_id}/fixes/camera``."""
 
-    camera_profile_id: int | None = Field(None, ge=1, le=2**63 - 1)
+    camera_profile_id: int | None = Field(None, ge=1, le=MAX_DB_ID)
     camera: InlineCamera | None = None
     imu: ImuReadingIn | None = None
     decoder: Literal["robust", "fwr", "classic"] = Field(

@@ -16,8 +16,11 @@ from app.services.text_rules import FREE_TEXT_PATTERN, LINE_PATTERN, character_p
 
 T = TypeVar("T")
 
-#: ids are 64-bit database integers; larger numbers are refused (422) instead of overflowing the driver
-MAX_DB_ID = MAX_RECORD_ID
+#: the largest id (and seed) the API admits: 2**53 - 1, the I-JSON interoperable range (RFC 7493 §2.2),
+#: so every JSON client — JavaScript's doubles and JSON-Schema tools included — reads ids exactly. The
+#: columns hold 64 bits (``MAX_RECORD_ID``); larger numbers are refused with 422 before any query.
+MAX_DB_ID = 2**53 - 1
+assert MAX_DB_ID <= MAX_RECORD_ID
 
 
 class FreeTextMarker:

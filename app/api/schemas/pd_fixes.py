@@ -17,14 +17,14 @@ from app.algorithms.photodiode.limits import (
     RESPONSIVITY_RANGE_A_PER_W,
 )
 from app.algorithms.photodiode.pipeline import PowerReading
-from app.api.schemas.common import InputModel, ReadModel
+from app.api.schemas.common import MAX_DB_ID, InputModel, ReadModel
 from app.api.schemas.leds import Beacon, beacon_key
 
 
 class PowerMeasurement(InputModel):
     """One LED's received power, named by LED id or by beacon."""
 
-    led_id: int | None = Field(None, ge=1, le=2**63 - 1)
+    led_id: int | None = Field(None, ge=1, le=MAX_DB_ID)
     beacon: Beacon | None = None
     power: float = Field(
         ge=0,
@@ -165,7 +165,7 @@ class PdFixRequest(InputModel):
     )
     imu: PdAttitude | None = Field(None, description="Receiver tilt; default: facing straight up.")
     seed: int | None = Field(
-        None, ge=0, le=2**63 - 1, description="Random seed of the immune algorithm (reproducible runs)."
+        None, ge=0, le=MAX_DB_ID, description="Random seed of the immune algorithm (reproducible runs)."
     )
     device_id: str | None = Field(None, max_length=200)
     timestamp: datetime | None = None
