@@ -50,7 +50,7 @@ def test_venue_cannot_shrink_below_its_paths(client: TestClient, keys: Keys) -> 
     client.put(f"/v1/venues/{venue['id']}/paths", json=_line_graph(3.0), headers=keys.admin)
     assert_problem(
         client.patch(f"/v1/venues/{venue['id']}", json={"size_x_m": 2.0}, headers=keys.admin),
-        422,
+        409,  # a conflict with the stored path graph (see update_venue)
         "path node",
     )
     assert client.get(f"/v1/venues/{venue['id']}", headers=keys.viewer).json()["size_x_m"] == 4
