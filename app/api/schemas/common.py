@@ -50,13 +50,32 @@ def require_visible(text: str) -> str:
 
 #: format characters that display as nothing: zero-width space/joiners, word joiner, BOM, soft hyphen
 _INVISIBLE = frozenset("\u200b\u200c\u200d\u2060\ufeff\u00ad\u200e\u200f")
+#: Unicode whitespace as ``str.isspace`` (and so ``str.strip``, which the input models apply) knows it
+_WHITESPACE = "".join(chr(c) for c in range(0x110000) if chr(c).isspace())
+
+
+def _visible_line_pattern() -> str:
+    """JSON Schema ``pattern`` of :func:`require_visible` single-line text: the line rule plus at least one
+    character that is neither whitespace nor invisible (no look-ahead, so every regex engine reads it)."""
+    allowed = LINE_PATTERN.removeprefix("^").removesuffix("*$")  # "[^…]": a character a line may hold
+    hidden = "".join(f"\\u{ord(c):04x}" for c in sorted(set(_WHITESPACE) | _INVISIBLE))
+    visible = allowed[:-1] + hidden + "]"
+    return f"^{allowed}*{visible}{allowed}*$"
+
+
+#: what names and keys may be: one line with a visible character (published; enforced by the validators)
+VISIBLE_LINE_PATTERN = _visible_line_pattern()
 
 # --- field types shared by create and update schemas: each rule is written once ------------------------
 
 #: a reference to a stored record by its id
 RecordId = Annotated[int, Field(ge=1, le=MAX_DB_ID)]
 #: the unique name of a venue, controller, camera profile or stereo rig
-RecordName = Annotated[str, Field(min_length=1, max_length=200), AfterValidator(require_visible)]
+RecordName = Annotated[
+    str,
+    Field(min_length=1, max_length=200, json_schema_extra={"pattern": VISIBLE_LINE_PATTERN}),
+    AfterValidator(require_visible),
+]
 
 
 class InputModel(BaseModel):

@@ -6,11 +6,15 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
-from app.api.schemas.common import InputModel, RecordId, require_visible
+from app.api.schemas.common import VISIBLE_LINE_PATTERN, InputModel, RecordId, require_visible
 from app.api.schemas.leds import Beacon
 
 #: the client's name of a path node, unique within the venue's graph
-NodeKey = Annotated[str, Field(min_length=1, max_length=100), AfterValidator(require_visible)]
+NodeKey = Annotated[
+    str,
+    Field(min_length=1, max_length=100, json_schema_extra={"pattern": VISIBLE_LINE_PATTERN}),
+    AfterValidator(require_visible),
+]
 #: a venue-frame floor coordinate (m)
 FloorX = Annotated[float, Field(description="Venue-frame x (m).")]
 FloorY = Annotated[float, Field(description="Venue-frame y (m).")]
