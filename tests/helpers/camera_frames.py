@@ -7,10 +7,12 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from app.algorithms import geometry
 from app.algorithms.beacons.waveform import extended_waveform, paper_a_waveform, tone_waveform
 from app.algorithms.camera.detect import detect_leds
+from app.algorithms.camera.pipeline import CameraSpec
 from app.algorithms.camera.results import LedBlob
-from app.simulation.camera import SimLed, SimOptions, paper_a_front_camera, simulate_frame
+from app.simulation.camera import CameraModel, SimLed, SimOptions, paper_a_front_camera, simulate_frame
 from app.simulation.scenes import PAPER_A_CEILING_M
 
 CAMERA_UP = np.eye(3)
@@ -61,3 +63,13 @@ def striped_blob(slots: np.ndarray, rows_per_slot: float, n_rows: int, phase_slo
     sub = np.repeat(col[:, None], 41, axis=1)
     mask = np.ones_like(sub, dtype=bool)
     return LedBlob(20, n_rows / 2, n_rows, 1.0, 20, n_rows / 2, (0, 0, 41, n_rows), sub, mask)
+
+
+def front_camera_spec(camera: CameraModel) -> CameraSpec:
+    """The pipeline's CameraSpec of a simulated phone front camera (no distortion, reads rows, not mirrored)."""
+    return CameraSpec(
+        width_px=camera.width_px, height_px=camera.height_px, fx_px=float(camera.K[0, 0]),
+        fy_px=float(camera.K[1, 1]), cx_px=float(camera.K[0, 2]), cy_px=float(camera.K[1, 2]), distortion=(),
+        row_time_s=camera.row_time_s, exposure_s=camera.exposure_s,
+        R_device_cam=tuple(tuple(r) for r in geometry.R_DEVICE_FRONT_CAMERA),
+    )  # fmt: skip

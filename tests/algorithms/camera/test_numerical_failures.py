@@ -17,23 +17,19 @@ from app.algorithms import geometry
 from app.algorithms.camera import pipeline
 from app.algorithms.camera.decode_robust import decode_robust
 from app.algorithms.camera.intrinsics import CameraIntrinsics, ImuAttitude
-from app.algorithms.camera.pipeline import CameraSpec, ImuReading, camera_spec_problem, locate_from_frame
+from app.algorithms.camera.pipeline import ImuReading, camera_spec_problem, locate_from_frame
 from app.algorithms.camera.solve_pose import solve_pose
 from app.algorithms.errors import MeasurementRejected
 from app.algorithms.fix import NUMERICAL_FAILURE
 from app.simulation.camera import SimOptions, hd_camera, simulate_frame
 from app.simulation.scenes import paper_a_room, scene_leds, scene_snapshot
-from tests.helpers.camera_frames import CAM, ROOM_CODEBOOK, frames
+from tests.helpers.camera_frames import CAM, ROOM_CODEBOOK, frames, front_camera_spec
 from tests.helpers.camera_poses import CAMERA, POSES, observe
 
 ROOM = paper_a_room()
 VENUE = scene_snapshot(ROOM)
 HD = hd_camera()
-SPEC = CameraSpec(
-    width_px=HD.width_px, height_px=HD.height_px, fx_px=float(HD.K[0, 0]), fy_px=float(HD.K[1, 1]),
-    cx_px=float(HD.K[0, 2]), cy_px=float(HD.K[1, 2]), distortion=(), row_time_s=HD.row_time_s,
-    exposure_s=HD.exposure_s, R_device_cam=tuple(tuple(r) for r in geometry.R_DEVICE_FRONT_CAMERA),
-)  # fmt: skip
+SPEC = front_camera_spec(HD)
 TRUTH = (1.9, 1.9, 1.0)  # LEDs 5, 6 and 8 fully in view
 TOLERANCE_M = 0.015  # as tests/algorithms/camera/test_pipeline.py: sub-centimetre fixes, a wrong LED ≥ 1 m
 

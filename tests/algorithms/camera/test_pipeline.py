@@ -12,19 +12,16 @@ import numpy as np
 import pytest
 
 from app.algorithms import geometry
-from app.algorithms.camera.pipeline import CameraSpec, ImuReading, locate_from_frame
+from app.algorithms.camera.pipeline import ImuReading, locate_from_frame
 from app.algorithms.errors import MeasurementRejected
 from app.simulation.camera import SimOptions, hd_camera, simulate_frame
 from app.simulation.scenes import paper_a_room, scene_leds, scene_snapshot
+from tests.helpers.camera_frames import front_camera_spec
 
 ROOM = paper_a_room()
 VENUE = scene_snapshot(ROOM)
 CAMERA = hd_camera()
-SPEC = CameraSpec(
-    width_px=CAMERA.width_px, height_px=CAMERA.height_px, fx_px=float(CAMERA.K[0, 0]), fy_px=float(CAMERA.K[1, 1]),
-    cx_px=float(CAMERA.K[0, 2]), cy_px=float(CAMERA.K[1, 2]), distortion=(), row_time_s=CAMERA.row_time_s,
-    exposure_s=CAMERA.exposure_s, R_device_cam=tuple(tuple(r) for r in geometry.R_DEVICE_FRONT_CAMERA),
-)  # fmt: skip
+SPEC = front_camera_spec(CAMERA)
 # 1.5 cm: the pose solver is sub-centimetre on these 1080p frames (bench: mean < 1 cm with ≥ 2 LEDs);
 # a wrong LED match would be off by ≥ 1 m
 TOLERANCE_M = 0.015
