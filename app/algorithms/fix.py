@@ -60,7 +60,7 @@ def _finite_or_none(value: float | None) -> float | None:
 #: the float fields of :class:`ObservedLed` that :func:`make_fix` keeps finite
 _OBSERVED_FLOAT_FIELDS = (
     "confidence", "pixel_u_px", "pixel_v_px", "diameter_px", "right_pixel_u_px", "right_pixel_v_px",
-    "power", "power_sigma", "snr_db", "residual",
+    "power", "power_sigma", "snr_db", "residual", "frequency_hz", "frequency_sigma_hz",
 )  # fmt: skip
 
 
@@ -110,6 +110,8 @@ class ObservedLed:
     power_sigma: float | None = None
     snr_db: float | None = None
     residual: float | None = None
+    frequency_hz: float | None = None  #: measured stripe (tone) frequency of a camera lamp, Hz
+    frequency_sigma_hz: float | None = None  #: its 1-σ, Hz
 
 
 @dataclass(frozen=True)
@@ -138,6 +140,9 @@ class Fix:
     timings_ms: Mapping[str, float] = field(default_factory=dict)
     device_id: str | None = None
     timestamp: datetime | None = None
+    notes: tuple[str, ...] = ()  #: remarks on how the fix was made (a prior dropped, a fallback taken, …)
+    #: on an "ambiguous" no-fix: every position (3,) m that explains the measurements equally well
+    candidates_m: tuple[FloatArray, ...] = ()
 
     @property
     def success(self) -> bool:
@@ -165,6 +170,9 @@ def make_fix(
     heading_deg: float | None = None,
     residual: float | None = None,
     decoder: str | None = None,
+    heading_sigma_deg: float | None = None,
+    notes: Sequence[str] = (),
+    candidates_m: Sequence[ArrayLike] = (),
 ) -> Fix:
     """A :class:`Fix` from a solver's outcome; a failure (or a success without a position) is a no-fix.
 
@@ -178,6 +186,10 @@ def make_fix(
     """
     observed = tuple(_finite_observation(led) for led in leds)
     residual = _finite_or_none(residual)
+    notes = tuple(str(n) for n in notes)
+    candidates = tuple(
+        c for c in (np.asarray(c, dtype=float).reshape(3) for c in candidates_m) if np.all(np.isfinite(c))
+    )
     problem: str | None = None
     position: FloatArray | None = None
     covariance: FloatArray | None = None
@@ -191,7 +203,7 @@ def make_fix(
         return Fix(
             venue_id=venue.id, map_version=venue.map_version, modality=modality, method=method,
             position_m=None, residual=residual, leds=observed, decoder=decoder, timings_ms=dict(timings_ms),
-            no_fix_reason=problem or reason or "no fix",
+            no_fix_reason=problem or reason or "no fix", notes=notes, candidates_m=candidates,
         )  # fmt: skip
     return Fix(
         venue_id=venue.id, map_version=venue.map_version, modality=modality, method=method,
@@ -200,5 +212,5 @@ def make_fix(
         covariance_m2=covariance,
         accuracy_m=None if covariance is None else _finite_or_none(horizontal_radius_95_m(covariance)),
         crlb_m=_finite_or_none(crlb_m), residual=residual, leds=observed, decoder=decoder,
-        timings_ms=dict(timings_ms),
+        timings_ms=dict(timings_ms), heading_sigma_deg=_finite_or_none(heading_sigma_deg), notes=notes,
     )  # fmt: skip

@@ -35,6 +35,8 @@ class BeaconReading:
     value: int | None  #: decoded id / frequency in Hz; None when nothing decoded
     confidence: float  #: 0..1
     reason: str | None = None  #: why nothing (or something doubtful) was decoded
+    frequency_hz: float | None = None  #: measured stripe (tone) frequency, Hz, when the decoder measures one
+    frequency_sigma_hz: float | None = None  #: 1-σ of ``frequency_hz``, Hz
 
 
 @dataclass(frozen=True)
@@ -63,3 +65,7 @@ class PoseEstimate:
     residual_px: float | None = None  #: RMS reprojection error over the LEDs used
     used_led_ids: tuple[int, ...] = ()
     rejected: dict[int, str] = field(default_factory=dict)  #: LED id → why it was set aside
+    heading_sigma_deg: float | None = None  #: 1-σ of ``heading_deg`` from the covariance, degrees
+    notes: tuple[str, ...] = ()  #: remarks on a success (a prior dropped, a fallback taken, …)
+    #: on an "ambiguous" failure: the camera centres (3,) m of every pose that fits equally well
+    candidates_world_m: tuple[NDArray[np.float64], ...] = ()
