@@ -64,6 +64,10 @@ class VenueSnapshot:
     size_z_m: float
     y_axis_azimuth_deg: float = 0.0
     leds: tuple[MapLed, ...] = field(default=())
+    #: 1-σ error of a surveyed LED position, metres
+    map_sigma_m: float = 0.01
+    #: relative 1-σ of a lamp's apparent size as a range cue
+    lamp_size_sigma_rel: float = 0.05
 
     @property
     def size_m(self) -> tuple[float, float, float]:

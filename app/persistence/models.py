@@ -46,6 +46,10 @@ class Venue(TimestampMixin, Base):
     y_axis_azimuth_deg: Mapped[float] = mapped_column(Float, default=0.0)
     #: the beacon scheme new LEDs get when none is given
     default_beacon_scheme: Mapped[str] = mapped_column(String(32), default="manchester")
+    #: 1-σ error of a surveyed LED position (m); widens the camera solver's per-LED tolerance
+    map_sigma_m: Mapped[float] = mapped_column(Float, default=0.01, server_default="0.01")
+    #: relative 1-σ of a lamp's apparent size as a range cue (exposure, threshold, diffuser)
+    lamp_size_sigma_rel: Mapped[float] = mapped_column(Float, default=0.05, server_default="0.05")
     map_version: Mapped[int] = mapped_column(Integer, default=1)
 
     leds: Mapped[list[Led]] = relationship(

@@ -83,13 +83,15 @@ def test_upgrading_a_0001_database_keeps_its_rows_and_its_foreign_keys(database:
     migrate.downgrade(database.engine, "0001")
     _insert_rows_at_0001(database.engine)
     migrate.upgrade(database.engine)
-    assert migrate.current_revision(database.engine) == "0002"
+    assert migrate.current_revision(database.engine) == "0003"
     if database.backend == "postgresql":
         assert all(issubclass(t, BigInteger) for t in _database_key_types(database.engine).values())
     factory = make_session_factory(database.engine)
     with session_scope(factory) as session:
         venue = session.get(Venue, 7)
         assert venue is not None and venue.map_version == 4
+        # 0003 gives existing venues the documented accuracy defaults
+        assert (venue.map_sigma_m, venue.lamp_size_sigma_rel) == (0.01, 0.05)
         (led,) = session.scalars(select(Led)).all()
         assert (led.id, led.venue_id, led.label, led.beacon_value) == (11, 7, "LED 1", 5)
         # the foreign key still holds and still cascades
@@ -110,7 +112,7 @@ def test_downgrading_past_0002_refuses_ids_that_do_not_fit_32_bits(database: Dat
         session.commit()
     with pytest.raises((DataError, DBAPIError)):
         migrate.downgrade(database.engine, "0001")
-    assert migrate.current_revision(database.engine) == "0002"  # rolled back whole
+    assert migrate.current_revision(database.engine) == "0003"  # rolled back whole
     assert all(issubclass(t, BigInteger) for t in _database_key_types(database.engine).values())
     with session_scope(make_session_factory(database.engine)) as session:
         assert session.get(Venue, 2**40) is not None

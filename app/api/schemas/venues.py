@@ -30,6 +30,30 @@ Azimuth = Annotated[
     ),
 ]
 
+MapSigma = Annotated[
+    float,
+    Field(
+        ge=0.0005,
+        le=1.0,
+        description=(
+            "1-σ error of a surveyed LED position (m; default 0.01). The camera solver widens each LED's pixel "
+            "tolerance and outlier gate by it: state how well the map was surveyed."
+        ),
+    ),
+]
+LampSizeSigma = Annotated[
+    float,
+    Field(
+        ge=0.005,
+        le=1.0,
+        description=(
+            "Relative 1-σ of a lamp's apparent size as a range cue (default 0.05). Exposure, threshold and "
+            "diffuser change a lampshade's apparent size by a few per cent; a single-LED fix's range and its "
+            "uncertainty follow from it."
+        ),
+    ),
+]
+
 
 class VenueCreate(InputModel):
     name: RecordName = Field(examples=["Paper A room"])
@@ -39,6 +63,8 @@ class VenueCreate(InputModel):
     size_z_m: SizeZ
     y_axis_azimuth_deg: Azimuth = 0.0
     default_beacon_scheme: BeaconScheme = "manchester"
+    map_sigma_m: MapSigma = 0.01
+    lamp_size_sigma_rel: LampSizeSigma = 0.05
 
 
 class VenueUpdate(UpdateModel):
@@ -49,6 +75,8 @@ class VenueUpdate(UpdateModel):
     size_z_m: SizeZ | None = None
     y_axis_azimuth_deg: Azimuth | None = None
     default_beacon_scheme: BeaconScheme | None = None
+    map_sigma_m: MapSigma | None = None
+    lamp_size_sigma_rel: LampSizeSigma | None = None
 
 
 class VenueRead(ReadModel):
@@ -60,6 +88,8 @@ class VenueRead(ReadModel):
     size_z_m: float
     y_axis_azimuth_deg: float
     default_beacon_scheme: str
+    map_sigma_m: float
+    lamp_size_sigma_rel: float
     map_version: int = Field(description="Bumped by every change to the venue's LEDs or paths.")
     led_count: int
     created_at: datetime
