@@ -21,6 +21,7 @@ from app.algorithms.camera.pipeline import (
     Decoder,
     ImuReading,
     Solver,
+    StatedAccuracy,
     locate_from_frame,
 )
 from app.algorithms.fix import Fix
@@ -43,6 +44,8 @@ class CameraFixParams:
     raw_height_px: int | None = None
     device_id: str | None = None
     timestamp: datetime | None = None
+    accuracy: StatedAccuracy | None = None
+    rotation_deg: int | None = None
 
 
 def locate_from_upload(
@@ -78,6 +81,8 @@ def locate_from_upload(
             decoder=params.decoder,
             solver=params.solver,
             centre=params.centre,
+            accuracy=params.accuracy,
+            rotation_deg=params.rotation_deg,
         )
     timings = {"load_map_ms": load_map_ms, "decode_image_ms": decode_image_ms, **fix.timings_ms}
     timings["total_ms"] = (time.perf_counter() - clock) * 1000.0

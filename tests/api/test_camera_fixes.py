@@ -126,7 +126,10 @@ def test_paper_solvers_and_decoders_are_selectable(client: TestClient, keys: Key
             response = post_frame(client, keys, room["venue"]["id"], png(image), params)
             assert response.status_code == 200, response.text
             fix = response.json()
-            assert fix["method"] == solver and fix["decoder"] == decoder
+            # `method` names what ran: Paper A's dual methods fall back to the single-LED one on one LED
+            used = sum(led["used"] for led in fix["leds"])
+            ran = "single" if solver in ("dual", "dual_legacy") and fix["position"] and used == 1 else solver
+            assert fix["method"] == ran and fix["decoder"] == decoder
             if fix["position"] is not None:  # the paper methods are less accurate, but not wildly off
                 position = np.array([fix["position"][k] for k in ("x_m", "y_m")])
                 assert np.linalg.norm(position - truth[:2]) < 0.25, (decoder, solver, fix["position"])

@@ -23,7 +23,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, cast
 
@@ -49,9 +49,20 @@ from app.algorithms.errors import MeasurementRejected
 from app.algorithms.fix import Fix, ObservedLed, make_fix
 from app.algorithms.venue import MapLed, VenueSnapshot
 
-Decoder = Literal["robust", "fwr", "classic"]
+Decoder = Literal["robust", "fwr", "classic", "fft"]
 Solver = Literal["pose", "dual", "dual_legacy", "single"]
 CentreMethod = Literal["plain", "weighted"]
+
+#: the beacon schemes each decoder reads (Paper A's decoders read 8-bit Manchester ids; Luxapose's FFT reads
+#: tones; ours reads all three)
+DECODER_SCHEMES: dict[str, tuple[str, ...]] = {
+    "robust": ("manchester", "manchester_ext", "tone"),
+    "fwr": ("manchester",),
+    "classic": ("manchester",),
+    "fft": ("tone",),
+}
+#: clockwise rotations (deg) from the sensor image to an uploaded image that :func:`prepare_frame` undoes
+ROTATIONS_DEG = (0, 90, 180, 270)
 
 #: a lamp whose bounding box comes this close (px) to the frame edge counts as cut by it
 BORDER_MARGIN_PX = 1
@@ -114,6 +125,23 @@ class ImuReading:
     pitch_deg: float | None = None
     roll_deg: float | None = None
     gravity: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class StatedAccuracy:
+    """Accuracies a client states for its own sensors (None: the solver's defaults).
+
+    ``pixel_sigma_px`` is the 1-σ of a lamp centre per image axis; ``heading_sigma_deg`` and
+    ``tilt_sigma_deg`` those of the IMU's compass heading and of its pitch/roll.
+    """
+
+    pixel_sigma_px: float | None = None
+    heading_sigma_deg: float | None = None
+    tilt_sigma_deg: float | None = None
+
+    def stated(self) -> dict[str, float]:
+        """The accuracies given, by solver option name."""
+        return {k: float(v) for k, v in dataclasses.asdict(self).items() if v is not None}
 
 
 @dataclass(frozen=True)
@@ -181,9 +209,15 @@ def _within(value: float, low: float, high: float) -> bool:
 
 
 def prepare_frame(
-    grey: NDArray[np.uint8], spec: CameraSpec
+    grey: NDArray[np.uint8], spec: CameraSpec, *, rotation_deg: int | None = None
 ) -> tuple[NDArray[np.uint8], CameraIntrinsics, float, PixelMap]:
     """Make the frame a plain pinhole image whose shutter reads rows; adapt the intrinsics to match.
+
+    * An upload turned from the sensor's orientation (a portrait photo of a landscape sensor) is turned
+      back first: ``rotation_deg`` is the clockwise rotation from the sensor image to the upload (0, 90,
+      180 or 270). When it is not given, a frame whose sides are the profile's swapped is taken as turned
+      90° clockwise — what a phone's rear camera (sensor orientation 90°) delivers held upright — and an
+      unswapped frame as not turned. The profile's intrinsics always describe the sensor's orientation.
 
     * Mirrored (front-camera) frames are flipped back left-right: u ← W − 1 − u. The profile's intrinsics
       describe the un-mirrored image.
@@ -222,6 +256,7 @@ def prepare_frame(
     problem = camera_spec_problem(spec)
     if problem is not None:
         raise MeasurementRejected(problem)
+    grey, undo_rotation = _undo_rotation(grey, spec, rotation_deg)
     height, width = grey.shape
     scale = _scale_to_profile(width, height, spec)
     fx, fy, cx, cy = spec.fx_px * scale, spec.fy_px * scale, spec.cx_px * scale, spec.cy_px * scale
@@ -253,19 +288,53 @@ def prepare_frame(
             u, v = v, (height - 1) - u
         if mirrored:
             u = (width - 1) - u
-        return float(u), float(v)
+        return undo_rotation(float(u), float(v))
 
     return np.ascontiguousarray(grey), camera, spec.row_time_s / scale, to_upload_px
+
+
+def _undo_rotation(
+    grey: NDArray[np.uint8], spec: CameraSpec, rotation_deg: int | None
+) -> tuple[NDArray[np.uint8], PixelMap]:
+    """The upload turned back to the sensor's orientation, and the map from its pixels to the upload's."""
+    up_h, up_w = grey.shape
+    if rotation_deg is None:
+        swapped = spec.width_px != spec.height_px and _same_aspect(up_h, up_w, spec)
+        rotation_deg = 90 if swapped and not _same_aspect(up_w, up_h, spec) else 0
+    if rotation_deg not in ROTATIONS_DEG:
+        raise MeasurementRejected(f"rotation_deg must be one of {ROTATIONS_DEG}, got {rotation_deg!r}")
+    if rotation_deg == 0:
+        return grey, lambda u, v: (u, v)
+    # turning the upload counter-clockwise by the rotation restores the sensor image (flip/rotate keep uint8)
+    undo = {90: cv2.ROTATE_90_COUNTERCLOCKWISE, 180: cv2.ROTATE_180, 270: cv2.ROTATE_90_CLOCKWISE}
+    sensor = cast("NDArray[np.uint8]", cv2.rotate(grey, undo[rotation_deg]))
+    sensor_h, sensor_w = sensor.shape
+
+    def to_upload(u: float, v: float) -> tuple[float, float]:
+        # a clockwise turn by 90° maps sensor (u, v) to (H_s − 1 − v, u); 180° to (W_s − 1 − u, H_s − 1 − v)
+        if rotation_deg == 90:
+            return (sensor_h - 1) - v, u
+        if rotation_deg == 180:
+            return (sensor_w - 1) - u, (sensor_h - 1) - v
+        return v, (sensor_w - 1) - u
+
+    return np.ascontiguousarray(sensor), to_upload
+
+
+def _same_aspect(width: int, height: int, spec: CameraSpec) -> bool:
+    scale_w, scale_h = width / spec.width_px, height / spec.height_px
+    return abs(scale_w - scale_h) <= 0.01 * max(scale_w, scale_h)
 
 
 def _scale_to_profile(width: int, height: int, spec: CameraSpec) -> float:
     if (width, height) == (spec.width_px, spec.height_px):
         return 1.0
     scale_w, scale_h = width / spec.width_px, height / spec.height_px
-    if abs(scale_w - scale_h) > 0.01 * max(scale_w, scale_h):
+    if not _same_aspect(width, height, spec):
         raise MeasurementRejected(
-            f"the frame is {width}×{height} px but the camera profile is {spec.width_px}×{spec.height_px} px "
-            "with another aspect ratio (rotated or cropped?); send frames as the camera delivers them"
+            f"the frame is {width}×{height} px in the sensor's orientation but the camera profile is "
+            f"{spec.width_px}×{spec.height_px} px with another aspect ratio (cropped, or rotation_deg wrong?); "
+            "send frames as the camera delivers them"
         )
     return (scale_w + scale_h) / 2.0
 
@@ -301,12 +370,33 @@ def decode_blob(
     exposure_s: float | None,
     codebook: Sequence[tuple[str, int]],
 ) -> BeaconReading:
-    """One blob through the chosen decoder. Paper A's decoders read only 8-bit Manchester ids."""
+    """One blob through the chosen decoder (:data:`DECODER_SCHEMES` says which beacons each one reads)."""
     if decoder == "robust":
         return decode_robust(blob, row_time_s=row_time_s, codebook=codebook, exposure_s=exposure_s)
+    if decoder == "fft":
+        from app.algorithms.camera.decode_fft import decode_fft  # noqa: PLC0415 - TEMP until the module lands
+
+        return decode_fft(blob, row_time_s=row_time_s, codebook=codebook, exposure_s=exposure_s)
     if decoder == "fwr":
         return decode_fwr(blob)
     return decode_classic(blob)
+
+
+def check_decoder_reads_venue(decoder: Decoder, leds: Sequence[MapLed]) -> None:
+    """Refuse a decoder that reads none of the venue's beacon schemes (it could only ever answer no-fix).
+
+    Raises
+    ------
+    MeasurementRejected
+        Naming the schemes the decoder reads and those the venue uses.
+    """
+    readable = DECODER_SCHEMES[decoder]
+    venue_schemes = sorted({led.beacon_scheme for led in leds})
+    if venue_schemes and not set(venue_schemes) & set(readable):
+        raise MeasurementRejected(
+            f"the {decoder} decoder reads only {', '.join(readable)} beacons, but this venue's LEDs use "
+            f"{', '.join(venue_schemes)}; choose a decoder that reads them (robust reads every scheme)"
+        )
 
 
 def map_led_problem(led: MapLed) -> str | None:
@@ -376,7 +466,8 @@ def detect_and_match(
         )
         entry = ObservedLed(
             used=False, confidence=float(np.clip(reading.confidence, 0.0, 1.0)), pixel_u_px=float(u),
-            pixel_v_px=float(v), diameter_px=float(blob.diameter_px),
+            pixel_v_px=float(v), diameter_px=float(blob.diameter_px), frequency_hz=reading.frequency_hz,
+            frequency_sigma_hz=reading.frequency_sigma_hz,
         )  # fmt: skip
         if reading.value is None:
             observed.append(
@@ -422,9 +513,17 @@ def detect_and_match(
 
 
 def solve_matched(
-    matched: MatchedLamps, camera: CameraIntrinsics, imu: ImuAttitude | None, solver: Solver
+    matched: MatchedLamps,
+    camera: CameraIntrinsics,
+    imu: ImuAttitude | None,
+    solver: Solver,
+    pose_options: Mapping[str, Any] | None = None,
 ) -> PoseEstimate:
-    """Solve from the matched LEDs, or say why there is nothing to solve from."""
+    """Solve from the matched LEDs, or say why there is nothing to solve from.
+
+    ``pose_options`` (accuracies of the pixels, the IMU and the map) go to the ``pose`` solver only; the
+    paper solvers have no noise model to put them in.
+    """
     observations = [obs for _, obs, _ in matched.candidates.values()]
     if not matched.blobs:
         return PoseEstimate(success=False, method=solver, reason="no LED found in the frame")
@@ -434,6 +533,8 @@ def solve_matched(
         )
     try:
         with np.errstate(all="ignore"):  # overflow on absurd input is caught as a result, not a warning
+            if solver == "pose" and pose_options:
+                return solve_camera_fix(observations, camera, imu, method=solver, **pose_options)
             return solve_camera_fix(observations, camera, imu, method=solver)
     except _NUMERICAL_ERRORS as error:
         return PoseEstimate(
@@ -467,6 +568,7 @@ def run_on_prepared_frame(
     decoder: Decoder = "robust",
     solver: Solver = "pose",
     centre: CentreMethod = "plain",
+    pose_options: Mapping[str, Any] | None = None,
 ) -> tuple[PoseEstimate, list[ObservedLed], dict[str, float]]:
     """Detect → decode → match → solve on a prepared frame.
 
@@ -476,7 +578,7 @@ def run_on_prepared_frame(
     matched = detect_and_match(grey, row_time_s, exposure_s, leds, decoder=decoder, centre=centre)
     timings = dict(matched.timings_ms)
     start = time.perf_counter()
-    estimate = solve_matched(matched, camera, imu, solver)
+    estimate = solve_matched(matched, camera, imu, solver, pose_options)
     timings["solve_ms"] = (time.perf_counter() - start) * 1000.0
     return estimate, mark_solver_use(matched, estimate, solver), timings
 
@@ -490,6 +592,8 @@ def locate_from_frame(
     decoder: Decoder = "robust",
     solver: Solver = "pose",
     centre: CentreMethod = "plain",
+    accuracy: StatedAccuracy | None = None,
+    rotation_deg: int | None = None,
 ) -> Fix:
     """The whole camera pipeline on one grey frame as the camera delivered it.
 
@@ -505,11 +609,17 @@ def locate_from_frame(
         Compass heading and tilt at capture.
     decoder, solver, centre
         Method choices (module docstring).
+    accuracy : StatedAccuracy, optional
+        The client's own pixel and IMU accuracies; with the venue's ``map_sigma_m`` and
+        ``lamp_size_sigma_rel`` they weight the ``pose`` solver. Refused with a paper solver.
+    rotation_deg : int, optional
+        Clockwise rotation from the sensor image to the frame (:func:`prepare_frame`).
 
     Returns
     -------
     Fix
-        ``modality`` "camera"; observations carry pixels of the frame as given.
+        ``modality`` "camera"; ``method`` the solver that actually ran (Paper A's dual method falls back
+        to its single-LED method on one LED); observations carry pixels of the frame as given.
 
     Raises
     ------
@@ -518,14 +628,30 @@ def locate_from_frame(
         :func:`venue_attitude`).
     """
     timings: dict[str, float] = {}
+    check_decoder_reads_venue(decoder, venue.leds)
+    stated = {} if accuracy is None else accuracy.stated()
+    if stated and solver != "pose":
+        raise MeasurementRejected(
+            f"the {solver} solver (Paper A) has no noise model: stated accuracies "
+            f"({', '.join(sorted(stated))}) apply to the pose solver only"
+        )
+    pose_options: dict[str, Any] = {}
+    if solver == "pose":
+        import inspect  # noqa: PLC0415 - TEMP until the pose solver takes these options
+
+        from app.algorithms.camera.solve_pose import solve_pose  # noqa: PLC0415 - TEMP
+
+        if "map_sigma_m" in inspect.signature(solve_pose).parameters:
+            pose_options = {"map_sigma_m": venue.map_sigma_m, "diameter_rel_sigma": venue.lamp_size_sigma_rel}
+        pose_options.update(stated)
     start = time.perf_counter()
-    prepared, intrinsics, row_time_s, to_upload_px = prepare_frame(grey, camera)
+    prepared, intrinsics, row_time_s, to_upload_px = prepare_frame(grey, camera, rotation_deg=rotation_deg)
     attitude = venue_attitude(imu, venue.y_axis_azimuth_deg)
     timings["prepare_ms"] = (time.perf_counter() - start) * 1000.0
 
     estimate, observed, stage_ms = run_on_prepared_frame(
         prepared, intrinsics, row_time_s, camera.exposure_s, venue.leds, attitude,
-        decoder=decoder, solver=solver, centre=centre,
+        decoder=decoder, solver=solver, centre=centre, pose_options=pose_options,
     )  # fmt: skip
     timings.update(stage_ms)
 
@@ -535,8 +661,13 @@ def locate_from_frame(
             u, v = to_upload_px(entry.pixel_u_px, entry.pixel_v_px)
             entry = dataclasses.replace(entry, pixel_u_px=u, pixel_v_px=v)
         in_upload_px.append(entry)
+    notes = list(estimate.notes)
+    if estimate.success and estimate.reason and estimate.reason not in notes:
+        notes.append(estimate.reason)  # a success's reason carries remarks (older solvers put them there)
     return make_fix(
-        venue, modality="camera", method=solver, decoder=decoder, success=estimate.success, reason=estimate.reason,
-        position_m=estimate.position_world_m, covariance_m2=estimate.covariance_m2, heading_deg=estimate.heading_deg,
-        residual=estimate.residual_px, leds=in_upload_px, timings_ms=timings,
+        venue, modality="camera", method=estimate.method, decoder=decoder, success=estimate.success,
+        reason=estimate.reason, position_m=estimate.position_world_m, covariance_m2=estimate.covariance_m2,
+        heading_deg=estimate.heading_deg, heading_sigma_deg=estimate.heading_sigma_deg, notes=notes,
+        candidates_m=estimate.candidates_world_m, residual=estimate.residual_px, leds=in_upload_px,
+        timings_ms=timings,
     )  # fmt: skip

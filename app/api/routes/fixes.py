@@ -9,7 +9,7 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 
 import app.api.http_semantics  # noqa: F401 -- registers the {…:id} path convertor used below
-from app.algorithms.camera.pipeline import CameraSpec, ImuReading
+from app.algorithms.camera.pipeline import CameraSpec, ImuReading, StatedAccuracy
 from app.algorithms.photodiode.channel import Receiver
 from app.algorithms.photodiode.pipeline import PdOptions, SampleStream
 from app.api.deps import DbId, DeviceKey, SessionDep, SettingsDep
@@ -70,10 +70,16 @@ def _camera_params(request: CameraFixRequest) -> camera_fixes.CameraFixParams:
             roll_deg=request.imu.roll_deg,
             gravity=None if gravity is None else (gravity[0], gravity[1], gravity[2]),
         )
+    accuracy = StatedAccuracy(
+        pixel_sigma_px=request.pixel_sigma_px,
+        heading_sigma_deg=None if request.imu is None else request.imu.heading_sigma_deg,
+        tilt_sigma_deg=None if request.imu is None else request.imu.tilt_sigma_deg,
+    )
     return camera_fixes.CameraFixParams(
         camera_profile_id=request.camera_profile_id, camera=camera, imu=imu, decoder=request.decoder,
         solver=request.solver, centre=request.centre, raw_width_px=request.width_px,
         raw_height_px=request.height_px, device_id=request.device_id, timestamp=request.timestamp,
+        accuracy=accuracy, rotation_deg=request.rotation_deg,
     )  # fmt: skip
 
 

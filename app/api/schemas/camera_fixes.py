@@ -40,6 +40,13 @@ class ImuReadingIn(InputModel):
         ),
     )
 
+    heading_sigma_deg: float | None = Field(
+        None, gt=0, le=180, description="1-σ of heading_deg as the client knows its compass (default 3°)."
+    )
+    tilt_sigma_deg: float | None = Field(
+        None, gt=0, le=45, description="1-σ of the tilt (pitch/roll or gravity direction; default 0.5°)."
+    )
+
     @model_validator(mode="after")
     def _one_tilt(self) -> ImuReadingIn:
         if self.gravity is not None and (self.pitch_deg is not None or self.roll_deg is not None):
@@ -56,8 +63,13 @@ class CameraFixRequest(InputModel):
     camera_profile_id: int | None = Field(None, ge=1, le=MAX_DB_ID)
     camera: InlineCamera | None = None
     imu: ImuReadingIn | None = None
-    decoder: Literal["robust", "fwr", "classic"] = Field(
-        "robust", description="robust (ours, default), fwr (Paper A), classic (Paper A's baseline)."
+    decoder: Literal["robust", "fwr", "classic", "fft"] = Field(
+        "robust",
+        description=(
+            "robust (ours, default; reads manchester, manchester_ext and tone beacons), fwr (Paper A) and "
+            "classic (Paper A's baseline) read 8-bit manchester ids, fft (Luxapose) reads tone beacons. A "
+            "decoder that reads none of the venue's schemes is refused (422)."
+        ),
     )
     solver: Literal["pose", "dual", "dual_legacy", "single"] = Field(
         "pose",
@@ -65,6 +77,17 @@ class CameraFixRequest(InputModel):
     )
     centre: Literal["plain", "weighted"] = Field(
         "plain", description="LED centre: region centroid, or Paper B's circularity-weighted centre."
+    )
+    pixel_sigma_px: float | None = Field(
+        None, gt=0, le=100, description="1-σ of a lamp centre per image axis (px; pose solver only, default 1)."
+    )
+    rotation_deg: Literal[0, 90, 180, 270] | None = Field(
+        None,
+        description=(
+            "Clockwise rotation from the sensor image (the profile's orientation) to the uploaded frame. "
+            "Default: 90 when the frame's sides are the profile's swapped (a portrait photo of a landscape "
+            "sensor, as a rear camera delivers it held upright), else 0."
+        ),
     )
     width_px: int | None = Field(None, ge=1, le=20_000, description="Raw 8-bit grey frames only.")
     height_px: int | None = Field(None, ge=1, le=20_000, description="Raw 8-bit grey frames only.")

@@ -67,6 +67,8 @@ class ObservedLed(BaseModel):
     power_sigma: float | None = None
     snr_db: float | None = None
     residual: float | None = Field(None, description="Model misfit of this LED in the final solution.")
+    frequency_hz: float | None = Field(None, description="Measured stripe (tone) frequency of the lamp (Hz).")
+    frequency_sigma_hz: float | None = Field(None, description="1-σ of frequency_hz (Hz).")
 
 
 class FixRead(BaseModel):
@@ -86,6 +88,13 @@ class FixRead(BaseModel):
     )
     leds: list[ObservedLed] = Field(default_factory=list)
     no_fix_reason: str | None = None
+    notes: list[str] = Field(
+        default_factory=list, description="Remarks on how the fix was made (a prior dropped, a fallback taken)."
+    )
+    candidates: list[Position] = Field(
+        default_factory=list,
+        description="On an ambiguous no-fix: every position that explains the measurements equally well.",
+    )
     timings_ms: dict[str, float] = Field(default_factory=dict)
     timestamp: datetime = Field(
         description="Measurement time if the client sent one, else server receive time."
@@ -120,6 +129,8 @@ class FixRead(BaseModel):
             residual=fix.residual,
             leds=[_observed_led(led) for led in fix.leds],
             no_fix_reason=fix.no_fix_reason,
+            notes=list(fix.notes),
+            candidates=[Position(x_m=float(c[0]), y_m=float(c[1]), z_m=float(c[2])) for c in fix.candidates_m],
             timings_ms={k: round(v, 3) for k, v in fix.timings_ms.items()},
             timestamp=fix.timestamp,
         )
@@ -142,4 +153,6 @@ def _observed_led(led: ObservedLedResult) -> ObservedLed:
         power_sigma=led.power_sigma,
         snr_db=led.snr_db,
         residual=led.residual,
+        frequency_hz=led.frequency_hz,
+        frequency_sigma_hz=led.frequency_sigma_hz,
     )
