@@ -374,7 +374,7 @@ def decode_blob(
     if decoder == "robust":
         return decode_robust(blob, row_time_s=row_time_s, codebook=codebook, exposure_s=exposure_s)
     if decoder == "fft":
-        from app.algorithms.camera.decode_fft import decode_fft  # noqa: PLC0415 - TEMP until the module lands
+        from app.algorithms.camera.decode_fft import decode_fft  # TEMP: until the module lands
 
         return decode_fft(blob, row_time_s=row_time_s, codebook=codebook, exposure_s=exposure_s)
     if decoder == "fwr":
@@ -637,9 +637,9 @@ def locate_from_frame(
         )
     pose_options: dict[str, Any] = {}
     if solver == "pose":
-        import inspect  # noqa: PLC0415 - TEMP until the pose solver takes these options
+        import inspect  # TEMP: until the pose solver takes these options
 
-        from app.algorithms.camera.solve_pose import solve_pose  # noqa: PLC0415 - TEMP
+        from app.algorithms.camera.solve_pose import solve_pose  # TEMP
 
         if "map_sigma_m" in inspect.signature(solve_pose).parameters:
             pose_options = {"map_sigma_m": venue.map_sigma_m, "diameter_rel_sigma": venue.lamp_size_sigma_rel}
