@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 class LedBlob:
     """One lamp found in a frame, stripes and all."""
 
-    centre_u_px: float  #: plain centre (centroid of the filled lamp region)
+    centre_u_px: float  #: plain centre (centre of the lamp outline fitted through its lit rows' edges)
     centre_v_px: float
     diameter_px: float  #: apparent diameter of the lamp disc
     circularity: float  #: Paper B eq. 1: α = 4π S / L², 1 for a perfect disc
@@ -25,6 +25,18 @@ class LedBlob:
     bbox: tuple[int, int, int, int]  #: (u0, v0, width, height) in pixels
     sub_image: NDArray[np.uint8] = field(repr=False)  #: grey crop of the bbox
     mask: NDArray[np.bool_] = field(repr=False)  #: lamp pixels inside the crop
+    #: the lamp's outline (fitted through its lit rows) reaches beyond the frame: centre and size are biased
+    cut_by_edge: bool = False
+
+
+@dataclass(frozen=True)
+class DroppedCandidate:
+    """A bright region the detector considered and did not keep as a lamp, and why."""
+
+    centre_u_px: float
+    centre_v_px: float
+    bbox: tuple[int, int, int, int]  #: (u0, v0, width, height) in pixels
+    reason: str
 
 
 @dataclass(frozen=True)

@@ -67,8 +67,10 @@ def test_single_led_centre_and_diameter(distance_m: float) -> None:
         assert abs(b.weighted_centre_u_px - truth.centre_px[0]) < 1.0
         assert abs(b.weighted_centre_v_px - truth.centre_px[1]) < 1.0
         assert abs(b.centre_u_px - truth.centre_px[0]) < 1.0
-        # diameter: ellipse fitted through boundary pixels, ±1.5 % (blur σ 1 px and Otsu move the edge)
-        assert b.diameter_px == pytest.approx(truth.diameter_px, rel=0.015)
+        # diameter: an ellipse through the lit rows' edges at the rim level (background + 12 DN). On a
+        # flat lamp ~280 DN above the background blurred by σ = 1 px that level is crossed Φ⁻¹(1 − 12/280)
+        # ≈ 1.7 σ outside the true edge, so the diameter reads ~3.4 px large; allow 0–2 × 2.5 σ (+1 px)
+        assert truth.diameter_px - 1.0 <= b.diameter_px <= truth.diameter_px + 2 * 2.5 + 1.0
         # a flat-on disc: Paper B's α close to 1 (> 0.9 allows the digitised hull)
         assert 0.9 < b.circularity <= 1.0
         assert b.mask.shape == b.sub_image.shape and b.mask.any()
