@@ -83,6 +83,21 @@ class BeaconWaveform:
         return self.n_slots * self.slot_time_s
 
     @property
+    def longest_off_s(self) -> float:
+        """Longest time the LED stays off in one cycle of the repeating pattern (s); 0 if never off."""
+        off = np.asarray(self.slots) == 0
+        if not off.any():
+            return 0.0
+        if off.all():
+            return self.period_s
+        # rotate so the pattern starts at an on-slot: an off-run then never wraps around the end
+        start = int(np.argmax(~off))
+        rotated = np.roll(off, -start).astype(np.int8)
+        edges = np.diff(np.concatenate(([0], rotated, [0])))
+        runs = np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
+        return float(runs.max()) * self.slot_time_s
+
+    @property
     def duty(self) -> float:
         """Fraction of the period the LED is on."""
         return float(self.slots.mean())

@@ -21,6 +21,7 @@ coordinates in the returned observations are those of the frame as given (before
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -32,10 +33,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app.algorithms import geometry
+from app.algorithms.beacons.waveform import waveform_for_beacon
 from app.algorithms.camera.decode_classic import decode_classic
 from app.algorithms.camera.decode_fwr import decode_fwr
 from app.algorithms.camera.decode_robust import decode_robust
-from app.algorithms.camera.detect import detect_leds
+from app.algorithms.camera.detect import detect_lamps
 from app.algorithms.camera.intrinsics import CameraIntrinsics, ImuAttitude
 from app.algorithms.camera.limits import (
     EXPOSURE_RANGE_US,
@@ -64,6 +66,7 @@ DECODER_SCHEMES: dict[str, tuple[str, ...]] = {
 #: clockwise rotations (deg) from the sensor image to an uploaded image that :func:`prepare_frame` undoes
 ROTATIONS_DEG = (0, 90, 180, 270)
 
+CUT_BY_EDGE_REASON = "lamp cut by the image border: its centre and diameter are unreliable"
 #: a lamp whose bounding box comes this close (px) to the frame edge counts as cut by it
 BORDER_MARGIN_PX = 1
 
@@ -410,14 +413,39 @@ def map_led_problem(led: MapLed) -> str | None:
 
 
 def touches_border(blob: LedBlob, shape: tuple[int, ...]) -> bool:
-    """True when the lamp's bounding box comes within :data:`BORDER_MARGIN_PX` of the frame edge."""
+    """True when the lamp is cut by the frame edge: its outline (fitted through its lit rows, so a dark
+    stripe on the edge rows does not hide the cut) reaches past it, or its bounding box comes within
+    :data:`BORDER_MARGIN_PX` of it."""
     u0, v0, width, height = blob.bbox
     return (
-        u0 <= BORDER_MARGIN_PX
+        blob.cut_by_edge
+        or u0 <= BORDER_MARGIN_PX
         or v0 <= BORDER_MARGIN_PX
         or u0 + width >= shape[1] - BORDER_MARGIN_PX
         or v0 + height >= shape[0] - BORDER_MARGIN_PX
     )
+
+
+#: rows added to the longest dark run of a beacon for the optical blur at both of its ends
+DARK_RUN_BLUR_ROWS = 3
+
+
+@functools.lru_cache(maxsize=256)
+def _longest_off_s(beacon: tuple[str, int]) -> float:
+    return waveform_for_beacon(*beacon).longest_off_s
+
+
+def longest_dark_rows(codebook: Sequence[tuple[str, int]], row_time_s: float) -> int | None:
+    """Longest run of dark rows a lamp of this codebook can show: its longest off-time / row time.
+
+    A row is dark while the LED is off for its whole exposure, so the run is at most off-time / t_row
+    rows (docs/physics.md §1.1; the exposure only shortens it), plus :data:`DARK_RUN_BLUR_ROWS` for the
+    blur. None for an empty codebook (the detector then measures the gaps in the frame).
+    """
+    if not codebook:
+        return None
+    off_s = max(_longest_off_s((str(scheme), int(value))) for scheme, value in codebook)
+    return math.ceil(off_s / row_time_s) + DARK_RUN_BLUR_ROWS
 
 
 def detect_and_match(
@@ -443,13 +471,14 @@ def detect_and_match(
         Beacon decoder; LED centre (region centroid, or Paper B eq. 1's circularity-weighted centre).
     """
     timings: dict[str, float] = {}
+    by_beacon = {led.beacon: led for led in leds}
+    codebook = list(by_beacon)
     start = time.perf_counter()
-    blobs = detect_leds(grey)
+    detection = detect_lamps(grey, max_dark_rows=longest_dark_rows(codebook, row_time_s))
+    blobs = list(detection.lamps)
     timings["detect_ms"] = (time.perf_counter() - start) * 1000.0
 
     start = time.perf_counter()
-    by_beacon = {led.beacon: led for led in leds}
-    codebook = list(by_beacon)
     readings = [
         decode_blob(blob, decoder, row_time_s=row_time_s, exposure_s=exposure_s, codebook=codebook)
         for blob in blobs
@@ -489,7 +518,7 @@ def detect_and_match(
             continue
         if touches_border(blob, grey.shape):
             # a lamp cut by the frame edge still names its LED, but its centroid and diameter are biased
-            reason = "lamp cut by the image border: its centre and diameter are unreliable"
+            reason = CUT_BY_EDGE_REASON
             observed.append(dataclasses.replace(entry, rejected_reason=reason))
             continue
         observed.append(entry)
@@ -509,6 +538,16 @@ def detect_and_match(
                 continue
         candidates[led.id] = (index, observation, reading.confidence)
 
+    # regions the detector considered and dropped come after the lamps (whose indices they keep)
+    for region in detection.dropped:
+        observed.append(
+            ObservedLed(
+                used=False,
+                pixel_u_px=region.centre_u_px,
+                pixel_v_px=region.centre_v_px,
+                rejected_reason=f"not used as a lamp: {region.reason}",
+            )
+        )
     return MatchedLamps(tuple(blobs), tuple(observed), candidates, timings)
 
 
@@ -528,6 +567,20 @@ def solve_matched(
     if not matched.blobs:
         return PoseEstimate(success=False, method=solver, reason="no LED found in the frame")
     if not observations:
+        cut = [
+            o.led_id
+            for o in matched.observed
+            if o.led_id is not None and o.rejected_reason == CUT_BY_EDGE_REASON
+        ]
+        if cut:
+            return PoseEstimate(
+                success=False,
+                method=solver,
+                reason=(
+                    f"every lamp that decoded to a venue LED is cut by the frame edge (LED {', '.join(map(str, cut))}): "
+                    "their centres and sizes are unreliable; frame the lamps whole"
+                ),
+            )
         return PoseEstimate(
             success=False, method=solver, reason="no detected LED decoded to a beacon of this venue"
         )
