@@ -154,6 +154,60 @@ def paper_c_room() -> Scene:
     )
 
 
+TONE_RIG_CEILING_M = 2.8
+TONE_RIG_LAMPSHADE_M = 0.15
+TONE_RIG_FREQUENCIES_HZ = (2000, 2500, 3000, 3500, 4000)
+
+
+def tone_rig() -> Scene:
+    """A frequency-tone rig like the public ones real phone photos come from: five Ø 15 cm lamps at 2–4 kHz.
+
+    Ours (no paper): a 4 × 3 × 2.8 m room; the lamps sit on a quincunx, two pairs 1 m apart along y and
+    one lamp between them, so a phone whose rows run along y sees lamps one above the other along its
+    readout direction.
+    """
+    positions = ((1.4, 1.0), (2.6, 1.0), (2.0, 1.5), (1.4, 2.0), (2.6, 2.0))
+    leds = tuple(
+        SceneLed(
+            label=f"tone {f} Hz",
+            x_m=x,
+            y_m=y,
+            z_m=TONE_RIG_CEILING_M,
+            diameter_m=TONE_RIG_LAMPSHADE_M,
+            beacon_scheme="tone",
+            beacon_value=f,
+        )
+        for (x, y), f in zip(positions, TONE_RIG_FREQUENCIES_HZ, strict=True)
+    )
+    return Scene(
+        name="Tone rig",
+        description="Five lamps playing 2.0–4.0 kHz square waves (Luxapose-style frequency ids), 0.5 kHz apart.",
+        size_x_m=4.0, size_y_m=3.0, size_z_m=TONE_RIG_CEILING_M, y_axis_azimuth_deg=0.0, leds=leds,
+    )  # fmt: skip
+
+
+def tone_hall() -> Scene:
+    """Nine Ø 20 cm lamps on a 1.2 m grid playing 1–9 kHz tones (1 kHz apart), ceiling 3.0 m (ours)."""
+    leds = tuple(
+        SceneLed(
+            label=f"tone {1000 * (3 * j + i + 1)} Hz",
+            x_m=0.8 + 1.2 * i,
+            y_m=0.8 + 1.2 * j,
+            z_m=3.0,
+            diameter_m=0.20,
+            beacon_scheme="tone",
+            beacon_value=1000 * (3 * j + i + 1),
+        )
+        for j in range(3)
+        for i in range(3)
+    )
+    return Scene(
+        name="Tone hall",
+        description="A 4 × 4 × 3 m hall with nine lamps at 1–9 kHz: the whole tone band phones can read.",
+        size_x_m=4.0, size_y_m=4.0, size_z_m=3.0, y_axis_azimuth_deg=30.0, leds=leds,
+    )  # fmt: skip
+
+
 def demo_scenes() -> tuple[Scene, ...]:
     return (paper_a_room(), paper_b_corridor(), paper_c_room())
 
