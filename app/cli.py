@@ -196,9 +196,21 @@ def bench_camera(
     http: Annotated[bool, typer.Option(help="Also measure end-to-end HTTP latency.")] = True,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 20221019,
     out: Annotated[Path, typer.Option(help="JSON output file.")] = Path("bench-results/camera.json"),
+    scene_set: Annotated[
+        str,
+        typer.Option(
+            "--set",
+            help="current (our plain simulator), realistic (frames as hard as real optics) or all.",
+        ),
+    ] = "all",
+    realistic_frames: Annotated[int, typer.Option(help="Realistic frames per scene.")] = 150,
 ) -> None:
-    """Camera VLP: decode rate vs distance, positioning error, time per frame, HTTP latency."""
-    from app.bench import camera
+    """Camera VLP: decode rate vs distance, positioning error, time per frame, HTTP latency, realistic set."""
+    from app.bench import camera, camera_realistic
+
+    if scene_set not in ("current", "realistic", "all"):
+        raise typer.BadParameter("--set must be current, realistic or all")
+    sets = camera.SETS if scene_set == "all" else (scene_set,)
 
     if smoke:
         config = camera.SMOKE
@@ -212,7 +224,12 @@ def bench_camera(
             seed=seed,
             http=http,
         )
-    camera.run(config, out)
+    realistic = (
+        camera_realistic.REALISTIC_SMOKE
+        if smoke
+        else camera_realistic.RealisticConfig(frames_per_scene=realistic_frames)
+    )
+    camera.run(config, out, sets=sets, realistic=realistic)
 
 
 @bench_app.command("navigation")

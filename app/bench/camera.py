@@ -43,6 +43,7 @@ from app.algorithms.camera.pipeline import (
     run_on_prepared_frame,
     solve_matched,
 )
+from app.bench import camera_realistic
 from app.bench.report import fmt, machine_facts, summarize, table, write_json
 from app.simulation.camera import (
     CameraModel,
@@ -402,19 +403,38 @@ def _multipart(frame: bytes, params: str) -> tuple[bytes, str]:
 # --- the command ---------------------------------------------------------------------------------
 
 
-def run(config: BenchConfig, out: Path) -> dict[str, Any]:
-    rng = np.random.default_rng(config.seed)
+#: the scene sets of ``vlp bench camera --set``
+SETS = ("current", "realistic")
+
+
+def run(
+    config: BenchConfig,
+    out: Path,
+    *,
+    sets: Sequence[str] = SETS,
+    realistic: camera_realistic.RealisticConfig | None = None,
+) -> dict[str, Any]:
+    """Run the chosen scene sets: ``current`` (our plain simulator, sections a–c) and ``realistic``."""
     started = time.perf_counter()
     result: dict[str, Any] = {"benchmark": "camera", "config": config.__dict__, "machine": machine_facts()}
-    result["decode_rate"] = bench_decode_rate(config, rng)
-    print(render_decode_rate(result["decode_rate"]))
-    result["positioning"] = bench_positioning(config, rng)
-    print(render_positioning(result["positioning"]))
-    result["timing"] = bench_timing(config, rng)
-    print(render_timing(result["timing"]))
-    if config.http:
-        result["http"] = bench_http(config, rng, out.parent)
-        print(render_http(result["http"]))
+    if "current" in sets:
+        rng = np.random.default_rng(config.seed)
+        result["decode_rate"] = bench_decode_rate(config, rng)
+        print(render_decode_rate(result["decode_rate"]))
+        result["positioning"] = bench_positioning(config, rng)
+        print(render_positioning(result["positioning"]))
+        result["timing"] = bench_timing(config, rng)
+        print(render_timing(result["timing"]))
+        if config.http:
+            result["http"] = bench_http(config, rng, out.parent)
+            print(render_http(result["http"]))
+    if "realistic" in sets:
+        realistic = realistic or camera_realistic.RealisticConfig()
+        result["realistic_config"] = realistic.__dict__
+        result["realistic"] = camera_realistic.bench_realistic(
+            realistic, np.random.default_rng(realistic.seed)
+        )
+        print(camera_realistic.render_realistic(result["realistic"]))
     result["elapsed_s"] = time.perf_counter() - started
     write_json(out, result)
     print(f"wrote {out} ({result['elapsed_s']:.0f} s)")
@@ -423,13 +443,17 @@ def run(config: BenchConfig, out: Path) -> dict[str, Any]:
 
 def render(result: dict[str, Any]) -> str:
     """Every table of a ``vlp bench camera`` run, from its JSON (as printed during the run)."""
-    parts = [
-        render_decode_rate(result["decode_rate"]),
-        render_positioning(result["positioning"]),
-        render_timing(result["timing"]),
-    ]
+    parts = []
+    if "decode_rate" in result:
+        parts += [
+            render_decode_rate(result["decode_rate"]),
+            render_positioning(result["positioning"]),
+            render_timing(result["timing"]),
+        ]
     if "http" in result:
         parts.append(render_http(result["http"]))
+    if "realistic" in result:
+        parts.append(camera_realistic.render_realistic(result["realistic"]))
     return "\n".join(parts)
 
 

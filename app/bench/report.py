@@ -94,6 +94,7 @@ def _renderers() -> dict[str, Callable[[dict[str, Any]], str]]:
     return {
         "camera": camera.render,
         "camera.decode_rate": lambda r: camera.render_decode_rate(r["decode_rate"]),
+        "camera.realistic": lambda r: camera.camera_realistic.render_realistic(r["realistic"]),
         "pd": pd.render,
         "navigation": navigation.render,
     }
