@@ -366,14 +366,14 @@ def bench_realistic_timing(config: RealisticConfig, rng: np.random.Generator) ->
             )
             imu = ImuReading(heading_deg=None, pitch_deg=2.0, roll_deg=-1.0)
             spec = camera_spec(camera)
-            payload = frame.image
+            jpeg = b""
             if encoding == "jpeg":
                 ok, buffer = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, 92])
                 assert ok
-                payload = buffer.tobytes()
+                jpeg = buffer.tobytes()
             for _ in range(3):  # repeat: the median of three takes out the machine's noise
                 start = time.perf_counter()
-                grey = frame.image if encoding == "raw" else decode_frame(payload, max_pixels=10**9).grey
+                grey = frame.image if encoding == "raw" else decode_frame(jpeg, max_pixels=10**9).grey
                 decoded = time.perf_counter()
                 locate_from_frame(grey, spec, installation.venue, imu)
                 end = time.perf_counter()

@@ -57,7 +57,7 @@ CentreMethod = Literal["plain", "weighted"]
 
 #: the beacon schemes each decoder reads (Paper A's decoders read 8-bit Manchester ids; Luxapose's FFT reads
 #: tones; ours reads all three)
-DECODER_SCHEMES: dict[str, tuple[str, ...]] = {
+DECODER_SCHEMES: dict[Decoder, tuple[str, ...]] = {
     "robust": ("manchester", "manchester_ext", "tone"),
     "fwr": ("manchester",),
     "classic": ("manchester",),
