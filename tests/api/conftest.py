@@ -1,4 +1,4 @@
-"""API-test fixtures: a venue with a small LED map."""
+"""API-test fixtures: a venue with a small LED map; the demo's Paper A room with a camera profile."""
 
 from __future__ import annotations
 
@@ -7,7 +7,10 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
+from app.persistence.session import make_session_factory, session_scope
+from app.services.demo import load_demo
 from tests.helpers.api import led
+from tests.helpers.camera_api import profile_body
 from tests.helpers.database import Keys
 
 
@@ -28,3 +31,16 @@ def venue(client: TestClient, keys: Keys) -> dict[str, Any]:
     )
     assert put.status_code == 200, put.text
     return venue
+
+
+@pytest.fixture
+def room(client: TestClient, keys: Keys, database: Any) -> dict[str, Any]:
+    """The demo's Paper A room and a 1080p front-camera profile (tests/helpers/camera_api.py)."""
+    with session_scope(make_session_factory(database.engine)) as session:
+        load_demo(session, make_keys=False)
+    venues = client.get("/v1/venues", headers=keys.viewer).json()["items"]
+    venue = next(v for v in venues if v["name"] == "Paper A room")
+    profile = client.post("/v1/camera-profiles", json=profile_body(), headers=keys.admin)
+    assert profile.status_code == 201, profile.text
+    leds = client.get(f"/v1/venues/{venue['id']}/leds", headers=keys.viewer).json()["leds"]
+    return {"venue": venue, "profile": profile.json(), "leds": {l["beacon"]["value"]: l for l in leds}}
