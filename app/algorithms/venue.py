@@ -68,6 +68,8 @@ class VenueSnapshot:
     map_sigma_m: float = 0.01
     #: relative 1-σ of a lamp's apparent size as a range cue
     lamp_size_sigma_rel: float = 0.05
+    #: how much larger (fraction) the lamps image than their lampshade diameter
+    lamp_size_bias: float = 0.0
 
     @property
     def size_m(self) -> tuple[float, float, float]:

@@ -36,7 +36,7 @@ def snapshot_from_rows(venue: Venue, leds: Sequence[Led]) -> VenueSnapshot:
         id=venue.id, map_version=venue.map_version, size_x_m=venue.size_x_m, size_y_m=venue.size_y_m,
         size_z_m=venue.size_z_m, y_axis_azimuth_deg=venue.y_axis_azimuth_deg,
         leds=tuple(map_led_from_row(led) for led in leds), map_sigma_m=venue.map_sigma_m,
-        lamp_size_sigma_rel=venue.lamp_size_sigma_rel,
+        lamp_size_sigma_rel=venue.lamp_size_sigma_rel, lamp_size_bias=venue.lamp_size_bias,
     )  # fmt: skip
 
 

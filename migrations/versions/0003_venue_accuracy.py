@@ -3,7 +3,8 @@
 ``map_sigma_m`` is the 1-σ error of a surveyed LED position (metres, default 1 cm): the camera solver
 widens each LED's pixel tolerance by it and scales its outlier gate with it. ``lamp_size_sigma_rel`` is
 the relative 1-σ of a lamp's apparent size as a range cue (default 5 %: exposure, threshold and diffuser
-change the apparent size of a lampshade by a few per cent).
+change the apparent size of a lampshade by a few per cent). ``lamp_size_bias`` is how much larger (as a
+fraction) a venue's lamps image than their lampshade diameter, e.g. +0.2 for lamps with a bright halo.
 
 Revision ID: 0003
 Revises: 0002
@@ -25,9 +26,11 @@ def upgrade() -> None:
     with op.batch_alter_table("venue") as batch:
         batch.add_column(sa.Column("map_sigma_m", sa.Float(), nullable=False, server_default="0.01"))
         batch.add_column(sa.Column("lamp_size_sigma_rel", sa.Float(), nullable=False, server_default="0.05"))
+        batch.add_column(sa.Column("lamp_size_bias", sa.Float(), nullable=False, server_default="0"))
 
 
 def downgrade() -> None:
     with op.batch_alter_table("venue") as batch:
+        batch.drop_column("lamp_size_bias")
         batch.drop_column("lamp_size_sigma_rel")
         batch.drop_column("map_sigma_m")

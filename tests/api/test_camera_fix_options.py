@@ -122,6 +122,11 @@ def test_method_names_what_ran_and_notes_survive_a_success(
     fix = post_frame(client, keys, venue_id, png(image), params).json()
     assert fix["position"] is not None and np.linalg.norm(_position(fix) - truth) < TOLERANCE_M
     assert any("heading prior dropped" in note for note in fix["notes"]), fix["notes"]
+    # the ≥ 2-LED fix measures how large the lamps image against their lampshade: on the plain simulator's
+    # flat lamps the detector reads the blurred edge within ~1 px of the rim (≤ 2 % at these sizes)
+    (size_note,) = [note for note in fix["notes"] if note.startswith("apparent lamp size")]
+    ratio = float(size_note.split("= ")[1].split()[0])
+    assert 0.98 < ratio < 1.03, size_note
 
 
 def test_venue_map_accuracy_is_stored_validated_and_widens_the_uncertainty(
@@ -129,7 +134,7 @@ def test_venue_map_accuracy_is_stored_validated_and_widens_the_uncertainty(
 ) -> None:
     venue_id = room["venue"]["id"]
     venue = client.get(f"/v1/venues/{venue_id}", headers=keys.viewer).json()
-    assert (venue["map_sigma_m"], venue["lamp_size_sigma_rel"]) == (0.01, 0.05)
+    assert (venue["map_sigma_m"], venue["lamp_size_sigma_rel"], venue["lamp_size_bias"]) == (0.01, 0.05, 0.0)
     assert_problem(client.patch(f"/v1/venues/{venue_id}", json={"map_sigma_m": -1}, headers=keys.admin), 422)
     assert_problem(client.patch(f"/v1/venues/{venue_id}", json={"map_sigma_m": 5}, headers=keys.admin), 422)
     image, truth = simulate(27, (1.2, 1.3, 1.1), heading_deg=30.0)

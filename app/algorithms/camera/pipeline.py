@@ -610,6 +610,44 @@ def mark_solver_use(matched: MatchedLamps, estimate: PoseEstimate, solver: Solve
     return observed
 
 
+#: rim points per lamp when the model's lamp image is measured at a solved pose
+_RIM_POINTS = 48
+
+
+def lamp_size_ratio(
+    matched: MatchedLamps, estimate: PoseEstimate, camera: CameraIntrinsics, leds: Sequence[MapLed]
+) -> float | None:
+    """Median ratio of the used lamps' apparent diameters to their lampshades' images at the solved pose.
+
+    With ≥ 2 LEDs the pose comes from their geometry, so this ratio measures how much larger the venue's
+    lamps image than their lampshade (a halo, a diffuser's glow): the value a venue states as
+    ``lamp_size_bias`` (ratio − 1). None with fewer than two used LEDs or no solved pose.
+    """
+    if not estimate.success or estimate.R_world_cam is None or estimate.position_world_m is None:
+        return None
+    used = [led_id for led_id in estimate.used_led_ids if led_id in matched.candidates]
+    if len(used) < 2:
+        return None
+    by_id = {led.id: led for led in leds}
+    angles = np.linspace(0.0, 2.0 * math.pi, _RIM_POINTS, endpoint=False)
+    ratios = []
+    for led_id in used:
+        led = by_id[led_id]
+        _, observation, _ = matched.candidates[led_id]
+        # the lampshade's rim: a horizontal circle of diameter_m around the LED (docs/physics.md §3.2)
+        rim = led.position_m + 0.5 * led.diameter_m * np.stack(
+            [np.cos(angles), np.sin(angles), 0 * angles], axis=1
+        )
+        pixels, depth = geometry.project_points(
+            rim, estimate.R_world_cam, estimate.position_world_m, camera.K, camera.distortion
+        )
+        if not (np.all(depth > 0) and np.all(np.isfinite(pixels))):
+            continue
+        _, axes, _ = cv2.fitEllipse(pixels.astype(np.float32))
+        ratios.append(observation.diameter_px / max(axes))
+    return float(np.median(ratios)) if len(ratios) >= 2 else None
+
+
 def run_on_prepared_frame(
     grey: NDArray[np.uint8],
     camera: CameraIntrinsics,
@@ -633,6 +671,13 @@ def run_on_prepared_frame(
     start = time.perf_counter()
     estimate = solve_matched(matched, camera, imu, solver, pose_options)
     timings["solve_ms"] = (time.perf_counter() - start) * 1000.0
+    ratio = lamp_size_ratio(matched, estimate, camera, leds)
+    if ratio is not None:
+        note = (
+            f"apparent lamp size / lampshade image = {ratio:.3f} (median over the LEDs used; a venue whose "
+            "lamps always read larger or smaller states it as lamp_size_bias = ratio − 1)"
+        )
+        estimate = dataclasses.replace(estimate, notes=(*estimate.notes, note))
     return estimate, mark_solver_use(matched, estimate, solver), timings
 
 
@@ -695,7 +740,8 @@ def locate_from_frame(
         from app.algorithms.camera.solve_pose import solve_pose  # TEMP
 
         if "map_sigma_m" in inspect.signature(solve_pose).parameters:
-            pose_options = {"map_sigma_m": venue.map_sigma_m, "diameter_rel_sigma": venue.lamp_size_sigma_rel}
+            pose_options = {"map_sigma_m": venue.map_sigma_m, "diameter_rel_sigma": venue.lamp_size_sigma_rel,
+                            "diameter_bias": venue.lamp_size_bias}  # fmt: skip
         pose_options.update(stated)
     start = time.perf_counter()
     prepared, intrinsics, row_time_s, to_upload_px = prepare_frame(grey, camera, rotation_deg=rotation_deg)

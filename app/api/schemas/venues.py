@@ -53,6 +53,18 @@ LampSizeSigma = Annotated[
         ),
     ),
 ]
+LampSizeBias = Annotated[
+    float,
+    Field(
+        ge=-0.5,
+        le=1.0,
+        description=(
+            "How much larger (as a fraction) the venue's lamps image than their lampshade diameter_m (default "
+            "0). Lamps with a bright halo image ~20 % larger; a fix from two or more LEDs reports the ratio it "
+            "measured in its notes."
+        ),
+    ),
+]
 
 
 class VenueCreate(InputModel):
@@ -65,6 +77,7 @@ class VenueCreate(InputModel):
     default_beacon_scheme: BeaconScheme = "manchester"
     map_sigma_m: MapSigma = 0.01
     lamp_size_sigma_rel: LampSizeSigma = 0.05
+    lamp_size_bias: LampSizeBias = 0.0
 
 
 class VenueUpdate(UpdateModel):
@@ -77,6 +90,7 @@ class VenueUpdate(UpdateModel):
     default_beacon_scheme: BeaconScheme | None = None
     map_sigma_m: MapSigma | None = None
     lamp_size_sigma_rel: LampSizeSigma | None = None
+    lamp_size_bias: LampSizeBias | None = None
 
 
 class VenueRead(ReadModel):
@@ -90,6 +104,7 @@ class VenueRead(ReadModel):
     default_beacon_scheme: str
     map_sigma_m: float
     lamp_size_sigma_rel: float
+    lamp_size_bias: float
     map_version: int = Field(description="Bumped by every change to the venue's LEDs or paths.")
     led_count: int
     created_at: datetime
