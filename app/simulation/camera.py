@@ -6,25 +6,44 @@ Model (docs/physics.md §1), per LED:
    down). 256 rim points are projected with :func:`app.algorithms.geometry.project_points` (pinhole +
    OpenCV lens distortion, any 6-DoF pose) and the polygon is filled with 4× super-sampling, giving
    the fraction of each pixel the lamp covers (an ellipse under a tilted camera).
-2. **Camera motion** (optional) — the given pose is the pose at the middle of the frame's readout. With
+2. **Lamp luminance** (optional, off by default; docs/physics.md §7b) — the coverage is weighted by a
+   luminance map in the lamp's own disc coordinates (ρ = r/R; each pixel is mapped back to the disc
+   plane by a homography fitted to the projected rim, an inner ring and the centre): ``"diffuser"``
+   ``L(ρ) = edge + (1 − edge)·(1 − ρ²)^p`` (peaked behind a frosted dome), ``"halo"`` a flat disc plus
+   a glow ring ``halo_level·(1 − smoothstep((ρ − 1)/w))`` outside the shade, and a linear gradient
+   ``1 + (g/2)·(x cos θ + y sin θ)`` in a random disc direction θ. Each lamp's luminance is further
+   scaled by ``cos^m φ`` (φ: angle between its facing normal and the direction to the camera,
+   docs/physics.md §2.1), so off-axis lamps are dimmer and, with the gradient, image as uneven bars.
+3. **Camera motion** (optional) — the given pose is the pose at the middle of the frame's readout. With
    a camera velocity / angular rate the lamp's image moves at (du/dt, dv/dt) px/s; row v is read
    (v − v_mid)·row_time_s later, so the lamp is sheared/stretched (rolling-shutter skew), and during the
    exposure it moves |(du, dv)|·exposure_s px (motion blur). An extra blur of a given length along a
    given image direction can be added to emulate hand shake.
-3. **Optical blur** — a Gaussian PSF (σ px) on the coverage, *before* the temporal model
+4. **Optical blur** — a Gaussian PSF (σ px) on the coverage, *before* the temporal model
    (docs/physics.md §1.5): light from the lamp spreads over neighbouring pixels, but each pixel row
    still integrates during its own window.
-4. **Rolling shutter** — row v integrates the LED waveform over ``[t0 + v·t_row, t0 + v·t_row + T_exp]``
+5. **Rolling shutter** — row v integrates the LED waveform over ``[t0 + v·t_row, t0 + v·t_row + T_exp]``
    (§1.1), computed exactly with :meth:`BeaconWaveform.mean_level`; t0 = frame start + the LED's own
    random phase (controllers are not synchronised). This makes the horizontal stripes.
-5. **Sensor** — expected signal ``ambient + peak · coverage · level`` (DN) → electrons
-   (÷ gain) → Poisson shot noise → clip at full well, a fraction of the excess charge spills along the
-   column (blooming, §1.5) → Gaussian read noise → × gain → clip → 8-bit rounding (§1.6) →
-   optional JPEG (``cv2.imencode``/``imdecode``).
+6. **Sensor** — expected signal ``(ambient + peak · coverage · level) · vignetting(u, v)`` (DN;
+   vignetting ``1 − v·(r/r_corner)²``, optional) → electrons (÷ gain) → Poisson shot noise → clip at
+   full well, a fraction of the excess charge spills along the column (blooming, §1.5) → Gaussian read
+   noise → × gain → clip (§1.6).
+7. **ISP** (optional, off by default; docs/physics.md §7b) — ``+ black_level_dn`` → clip to 0–255 →
+   tone curve (linear, sRGB IEC 61966-2-1, or power 1/γ) → unsharp mask (amount, σ) → clip → 8-bit
+   rounding → optional JPEG (``cv2.imencode``/``imdecode``).
 
-Speed: only each LED's bounding box (plus a margin for blur, motion and bloom) is rendered through
-the sensor chain; the rest of the frame sees only the ambient level, so its codes are drawn from that
-chain's exact output distribution by a 16-bit inverse-CDF table (probabilities exact to 2⁻¹⁶).
+Speed: only each LED's bounding box (plus a margin for blur, motion, bloom and halo) is rendered
+through the sensor chain; the rest of the frame sees only the ambient level, so its codes are drawn
+from that chain's exact output distribution by a 16-bit inverse-CDF table (probabilities exact to
+2⁻¹⁶). With the ISP or vignetting on, the table holds the standardised *pre-quantisation* quantiles of
+the Poisson–Gaussian ambient signal, so the background goes through the same tone curve and unsharp
+mask as the lamps (exact for a uniform ambient; under vignetting exact per-pixel mean and variance, the
+shape being that at the frame's reference level — see :func:`_standard_quantile_table`).
+
+With every new option at its default (flat profile, emission order 0, no gradient, linear tone curve,
+no sharpening, vignetting or black level) the frames, truths and random draws are bit-for-bit those of
+the model without steps 2 and 7.
 """
 
 from __future__ import annotations
@@ -37,7 +56,7 @@ from typing import cast
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import stats
+from scipy import special, stats
 
 from app.algorithms.beacons.waveform import BeaconWaveform
 from app.algorithms.geometry import camera_matrix, project_points
@@ -52,6 +71,16 @@ SUPERSAMPLE = 4
 _FILL_SHIFT = 4
 #: time step (s) of the finite difference that gives a lamp's image velocity
 _VELOCITY_DT_S = 1e-3
+#: lamp luminance profiles of :class:`SimOptions` (module docstring, step 2)
+LAMP_PROFILES = ("flat", "diffuser", "halo")
+#: ISP tone curves of :class:`SimOptions` (module docstring, step 7)
+TONE_CURVES = ("linear", "srgb", "gamma")
+#: points of the inner ring (ρ = ½) and of the halo's outer ring used to fit the disc homography
+_PROFILE_RING_POINTS = 64
+#: entries of the background's inverse-CDF tables (16-bit uniform draws)
+_TABLE_SIZE = 65536
+#: pixels per row strip of the ISP's whole-frame float work
+_STRIP_PIXELS = 1 << 19
 
 
 # ------------------------------------------------------------------------------------------------
@@ -165,6 +194,32 @@ def hd_camera() -> CameraModel:
     )
 
 
+def phone_main_camera_41mp() -> CameraModel:
+    """A ~40 MP phone main (rear) camera at full resolution: 7152×5368, 70° HFOV, row time 7 µs, 60 µs.
+
+    * **Size**: 7152×5368 px (38.4 MP, the 4:3 output of a "41 MP" sensor), modelled in sensor
+      orientation like :func:`paper_a_front_camera` (rows = short side).
+    * **Focal length**: 70° horizontal FOV (a phone main camera's ≈ 26 mm-equivalent lens, [U]) →
+      f = 3576 / tan 35° ≈ 5107 px (docs/physics.md §3.1).
+    * **Row time**: 7 µs [U] — 5368 rows in 37.6 ms; §1.2 finds no measured figure for large sensors
+      and bounds 4K video at ≤ 15.4 µs, likely 7–12 µs; docs/physics.md §7b: large sensors read out
+      more slowly *per frame* (here 37.6 ms vs 27 ms for 1080p), not per row.
+    * **Exposure**: 60 µs (1/16 000 s class, §1.3: Zamorano25's 61 µs). No distortion.
+    """
+    width, height = 7152, 5368
+    f = _focal_from_hfov(width, 70.0)
+    K = camera_matrix(f, f, (width - 1) / 2.0, (height - 1) / 2.0)
+    return CameraModel(
+        width,
+        height,
+        K,
+        np.zeros(5),
+        row_time_s=7e-6,
+        exposure_s=60e-6,
+        name="41 MP phone main camera (sensor orientation)",
+    )
+
+
 # ------------------------------------------------------------------------------------------------
 # Scene and options
 # ------------------------------------------------------------------------------------------------
@@ -257,6 +312,50 @@ class SimOptions:
         Read noise σ (e⁻ rms); §1.6: 1.5–3 [U].
     jpeg_quality : int or None
         If set (1–100), the 8-bit frame is JPEG encoded and decoded at this quality.
+    lamp_profile : {"flat", "diffuser", "halo"}
+        Luminance across the lamp (module docstring, step 2; docs/physics.md §7b). "flat": uniform
+        disc (default). "diffuser": ``L(ρ) = edge + (1 − edge)·(1 − ρ²)^p``, ρ = r/R in the lamp's
+        disc, L(0) = 1 (the centre reaches ``led_peak_dn``). "halo": uniform disc plus a glow ring
+        outside the shade.
+    diffuser_edge_level : float
+        ``edge``: luminance at the rim relative to the centre, 0–1 (default 0.04 [U]: real frames show
+        stripes falling to a few per cent at the rim).
+    diffuser_exponent : float
+        ``p`` > 0 (default 1.5 [U]).
+    halo_level : float
+        Halo luminance just outside the rim, relative to the disc (default 0.15 [U]), ≥ 0.
+    halo_width_fraction : float
+        Radial extent of the halo beyond the rim, as a fraction of the radius (default 0.35 [U]), > 0;
+        the glow falls smoothly, ``halo_level·(1 − 3s² + 2s³)`` with s = (ρ − 1)/width, to 0.
+    emission_order : float
+        m ≥ 0: each lamp's luminance is multiplied by ``cos^m φ``, φ the angle between its facing
+        normal and the direction to the camera (docs/physics.md §2.1's Lambertian factor). 0 (default)
+        disables it. Note: the camera sees *radiance*; an emitter of Lambertian intensity order m_I
+        has radiance ∝ cos^(m_I − 1) φ (its projected area already shrinks as cos φ, which the rim
+        projection models), so ``emission_order = m_I − 1`` for such a lamp.
+    brightness_gradient : float
+        g in [0, 2): linear luminance gradient across the lamp, ``1 + (g/2)·(x cos θ + y sin θ)`` in
+        disc coordinates (x, y) = (r/R)(cos, sin), i.e. a rim-to-rim change of g relative to the
+        centre, in a direction θ drawn uniformly per lamp (drawn only when g > 0). Default 0.
+    tone_curve : {"linear", "srgb", "gamma"}
+        ISP transfer function on the 8-bit-scale linear signal x (module docstring, step 7;
+        docs/physics.md §7b): "linear" (default) identity; "srgb" IEC 61966-2-1,
+        ``255·V(x/255)`` with V(L) = 12.92 L for L ≤ 0.0031308, else 1.055 L^(1/2.4) − 0.055;
+        "gamma" ``255·(x/255)^(1/γ)``.
+    gamma : float
+        γ > 0 of the "gamma" curve (default 2.2).
+    sharpen_amount : float
+        a ≥ 0 of the unsharp mask ``y + a·(y − G_σ * y)`` applied after the tone curve, then clipped
+        to 0–255 (docs/physics.md §7b: ISP sharpening overshoots at stripe edges). Default 0.
+    sharpen_sigma_px : float
+        σ > 0 of that Gaussian (px), default 1.0.
+    vignetting : float
+        v in [0, 1): relative illumination ``1 − v·(r/r_corner)²`` (r from the principal point,
+        r_corner to the farthest corner pixel), multiplied into the expected signal (ambient and lamps)
+        before noise; v is the loss at that corner (docs/physics.md §7b, a cos⁴-like falloff). Default 0.
+    black_level_dn : float
+        Offset (DN, ≥ 0) added to the linear signal before the tone curve: an unremoved pedestal or
+        veiling flare that lifts dark stripes [U]. Default 0.
     """
 
     optical_blur_sigma_px: float = 1.0
@@ -273,6 +372,19 @@ class SimOptions:
     gain_dn_per_e: float | None = None
     read_noise_e: float = 2.5
     jpeg_quality: int | None = None
+    lamp_profile: str = "flat"
+    diffuser_edge_level: float = 0.04
+    diffuser_exponent: float = 1.5
+    halo_level: float = 0.15
+    halo_width_fraction: float = 0.35
+    emission_order: float = 0.0
+    brightness_gradient: float = 0.0
+    tone_curve: str = "linear"
+    gamma: float = 2.2
+    sharpen_amount: float = 0.0
+    sharpen_sigma_px: float = 1.0
+    vignetting: float = 0.0
+    black_level_dn: float = 0.0
 
     def __post_init__(self) -> None:
         nonneg = (
@@ -283,6 +395,13 @@ class SimOptions:
             "ambient_dn",
             "led_peak_dn",
             "read_noise_e",
+            "diffuser_edge_level",
+            "halo_level",
+            "emission_order",
+            "brightness_gradient",
+            "sharpen_amount",
+            "vignetting",
+            "black_level_dn",
         )
         for attr in nonneg:
             value = float(getattr(self, attr))
@@ -310,6 +429,35 @@ class SimOptions:
             raise ValueError(
                 f"jpeg_quality must be an integer within 1–100 or None, got {self.jpeg_quality!r}"
             )
+        if self.lamp_profile not in LAMP_PROFILES:
+            raise ValueError(f"lamp_profile must be one of {LAMP_PROFILES}, got {self.lamp_profile!r}")
+        if self.tone_curve not in TONE_CURVES:
+            raise ValueError(f"tone_curve must be one of {TONE_CURVES}, got {self.tone_curve!r}")
+        for attr in ("diffuser_exponent", "halo_width_fraction", "gamma", "sharpen_sigma_px"):
+            value = float(getattr(self, attr))
+            if not math.isfinite(value) or value <= 0:
+                raise ValueError(f"{attr} must be positive and finite, got {getattr(self, attr)!r}")
+        if float(self.diffuser_edge_level) > 1:
+            raise ValueError(f"diffuser_edge_level must be ≤ 1, got {self.diffuser_edge_level!r}")
+        if float(self.brightness_gradient) >= 2:
+            raise ValueError(f"brightness_gradient must be < 2, got {self.brightness_gradient!r}")
+        if float(self.vignetting) >= 1:
+            raise ValueError(f"vignetting must be < 1, got {self.vignetting!r}")
+
+    @property
+    def profile_active(self) -> bool:
+        """True if lamps need a luminance map (a non-flat profile or a gradient), step 2."""
+        return self.lamp_profile != "flat" or float(self.brightness_gradient) > 0
+
+    @property
+    def isp_active(self) -> bool:
+        """True if the frame leaves the linear, unvignetted sensor path (steps 6–7)."""
+        return (
+            self.tone_curve != "linear"
+            or float(self.sharpen_amount) > 0
+            or float(self.vignetting) > 0
+            or float(self.black_level_dn) != 0
+        )
 
     @property
     def gain(self) -> float:
@@ -334,6 +482,132 @@ class SimOptions:
 
 
 # ------------------------------------------------------------------------------------------------
+# Realistic phone settings
+# ------------------------------------------------------------------------------------------------
+
+
+def _log_uniform(rng: np.random.Generator, low: float, high: float) -> float:
+    # log-uniform: ln x ~ U(ln low, ln high), for scale quantities (exposure, brightness)
+    return float(math.exp(rng.uniform(math.log(low), math.log(high))))
+
+
+def realistic_options(rng: np.random.Generator) -> SimOptions:
+    """Draw a plausible real-phone image-formation setting (docs/physics.md §7b).
+
+    Every quantity is drawn on every call, in the order below, so a seed gives the same setting and
+    the stream does not depend on earlier outcomes. Ranges and their sources:
+
+    * ``lamp_profile``: diffuser 60 % / halo 20 % / flat 20 % [U] — most ceiling beacons are LEDs
+      behind a frosted dome or a small downlight (§7b "lamp luminance profile"); halo and flat are
+      lens glare and flat panels.
+    * ``diffuser_edge_level`` U(0.02, 0.10) [U]: real frames (issue 10) show stripe brightness at the
+      rim at a few per cent of the saturated centre. ``diffuser_exponent`` U(1, 2.5) [U].
+      Halo level and width stay at their defaults (0.15, 0.35) [U].
+    * ``tone_curve``: "srgb" or "gamma" with equal probability [U]; γ U(1.8, 2.4) [U] — around the
+      sRGB curve's effective 2.2 (§7b [sRGB]), the span of common display gammas.
+    * ``sharpen_amount`` U(0, 0.8) [U], σ 1 px: phone ISPs always sharpen somewhat (§7b).
+    * ``vignetting`` U(0, 0.35) [U]: corner illumination loss of phone lenses after the ISP's lens
+      shading correction (cos⁴ of a 38° half-diagonal alone is 0.38; §7b "roughly cos⁴").
+    * ``emission_order`` U(0.5, 1.5) [U]: §2.1's Lambertian orders (m = 0.65–1 for Φ½ = 60–70°),
+      widened for directional downlights.
+    * ``brightness_gradient`` U(0, 0.3) [U]: uneven off-axis bars (§7b).
+    * ``led_peak_dn`` log-uniform 200–900 DN [U]: at short exposure the centre is often clipped
+      (P(> 255) ≈ 0.84, §7b).
+    * ``ambient_dn`` U(5, 40) DN [U]: a lit ceiling at 1/8000–1/16000 s.
+    * ``optical_blur_sigma_px`` U(0.7, 1.8) px: §1.5/§7's 0.5–2 px in focus [U].
+    * ``jpeg_quality``: with probability ½ an integer in 80–95 [U] (phone camera apps save at ≈ 85–95),
+      else None (a raw YUV frame from the camera API).
+    * ``read_noise_e`` U(1.5, 3.5) e⁻: §1.6/§7's 1.5–3 e⁻ [U], widened for small pixels.
+
+    Everything else (bloom, full well, gain, black level, motion) keeps the ``SimOptions`` defaults.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    SimOptions
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError("rng must be a numpy.random.Generator")
+    pick = float(rng.uniform())
+    profile = "diffuser" if pick < 0.6 else ("halo" if pick < 0.8 else "flat")
+    edge = float(rng.uniform(0.02, 0.10))
+    exponent = float(rng.uniform(1.0, 2.5))
+    tone = "srgb" if float(rng.uniform()) < 0.5 else "gamma"
+    gamma = float(rng.uniform(1.8, 2.4))
+    sharpen = float(rng.uniform(0.0, 0.8))
+    vignetting = float(rng.uniform(0.0, 0.35))
+    emission_order = float(rng.uniform(0.5, 1.5))
+    gradient = float(rng.uniform(0.0, 0.3))
+    peak_dn = _log_uniform(rng, 200.0, 900.0)
+    ambient_dn = float(rng.uniform(5.0, 40.0))
+    blur_px = float(rng.uniform(0.7, 1.8))
+    use_jpeg = float(rng.uniform()) < 0.5
+    quality = int(rng.integers(80, 96))
+    read_noise_e = float(rng.uniform(1.5, 3.5))
+    return SimOptions(
+        optical_blur_sigma_px=blur_px,
+        ambient_dn=ambient_dn,
+        led_peak_dn=peak_dn,
+        read_noise_e=read_noise_e,
+        jpeg_quality=quality if use_jpeg else None,
+        lamp_profile=profile,
+        diffuser_edge_level=edge,
+        diffuser_exponent=exponent,
+        emission_order=emission_order,
+        brightness_gradient=gradient,
+        tone_curve=tone,
+        gamma=gamma,
+        sharpen_amount=sharpen,
+        vignetting=vignetting,
+    )
+
+
+def realistic_camera(base: CameraModel, rng: np.random.Generator) -> CameraModel:
+    """The same sensor with a drawn exposure and mild radial distortion (known to the solver).
+
+    * exposure log-uniform 30–250 µs [U]: auto-exposure locked short, 1/33 000–1/4000 s around §1.3's
+      1/8000–1/16000 s;
+    * k1 U(−0.08, 0.08), k2 U(−0.02, 0.02) [U]: residual radial distortion of a phone lens; they replace
+      the first two OpenCV coefficients of ``base`` (padded to 5), the rest are kept.
+
+    Draw order: exposure, k1, k2.
+
+    Parameters
+    ----------
+    base : CameraModel
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    CameraModel
+        Same size, K and row time as ``base``.
+    """
+    if not isinstance(base, CameraModel):
+        raise ValueError("base must be a CameraModel")
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError("rng must be a numpy.random.Generator")
+    exposure_s = _log_uniform(rng, 30e-6, 250e-6)
+    k1 = float(rng.uniform(-0.08, 0.08))
+    k2 = float(rng.uniform(-0.02, 0.02))
+    dist = base.distortion.copy()
+    if dist.shape[0] < 5:
+        dist = np.concatenate([dist, np.zeros(5 - dist.shape[0])])
+    dist[0], dist[1] = k1, k2
+    return CameraModel(
+        base.width_px,
+        base.height_px,
+        base.K.copy(),
+        dist,
+        row_time_s=base.row_time_s,
+        exposure_s=exposure_s,
+        name=f"{base.name} (realistic draw)",
+    )
+
+
+# ------------------------------------------------------------------------------------------------
 # Result
 # ------------------------------------------------------------------------------------------------
 
@@ -354,7 +628,8 @@ class LedTruth:
         Depth of the lamp centre along the optical axis (≤ 0: behind the camera).
     diameter_px : float
         Apparent diameter: that of the circle with the projected rim polygon's area (≈ f·D/Z when
-        viewed head-on); NaN if not visible.
+        viewed head-on); NaN if not visible. Geometric: a halo or diffuser profile makes the lamp
+        *look* larger or smaller in the image (docs/physics.md §7b) but does not change this truth.
     visible : bool
         In front of the camera, seen from its emitting side, and at least partly inside the image.
     fully_inside : bool
@@ -423,17 +698,145 @@ class SimulatedFrame:
 # ------------------------------------------------------------------------------------------------
 
 
-def _disc_rim_world(led: SimLed, n_points: int = RIM_POINTS) -> FloatArray:
-    """Rim points of the lamp disc in the venue frame, shape (n_points, 3)."""
+def _disc_basis(led: SimLed) -> tuple[FloatArray, FloatArray]:
+    """An orthonormal basis (e1, e2) of the disc plane ⟂ the facing normal; disc coordinates use it."""
     n = led.facing_world
-    # an orthonormal basis (e1, e2) of the disc plane ⟂ n
     helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     e1 = np.cross(n, helper)
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(n, e1)
+    return e1, e2
+
+
+def _disc_rim_world(led: SimLed, n_points: int = RIM_POINTS) -> FloatArray:
+    """Rim points of the lamp disc in the venue frame, shape (n_points, 3), at angles 2πk/n from e1."""
+    e1, e2 = _disc_basis(led)
     a = np.linspace(0.0, 2.0 * math.pi, n_points, endpoint=False)
     r = 0.5 * led.diameter_m
     return led.position_world_m + r * (np.cos(a)[:, None] * e1 + np.sin(a)[:, None] * e2)
+
+
+def _disc_ring(led: SimLed, rho: float, n_points: int) -> tuple[FloatArray, FloatArray]:
+    """A ring at ρ = r/R of the disc: venue points (n, 3) and their disc coordinates (n, 2) in units of R."""
+    e1, e2 = _disc_basis(led)
+    a = np.linspace(0.0, 2.0 * math.pi, n_points, endpoint=False)
+    xy = rho * np.stack([np.cos(a), np.sin(a)], axis=1)
+    r = 0.5 * led.diameter_m
+    return led.position_world_m + r * (xy[:, :1] * e1 + xy[:, 1:] * e2), xy
+
+
+@dataclass(frozen=True)
+class _LampProfile:
+    """Per-lamp data of the luminance map: pixel → disc homography and the gradient direction."""
+
+    pix_to_disc: FloatArray  # (3, 3): (u, v, 1) ↦ homogeneous disc coordinates (x, y) in units of R
+    gradient_dir: tuple[float, float] | None  # (cos θ, sin θ) in disc coordinates, or None
+    den_sign: float  # sign of the homography's denominator at the lamp centre (the disc's side)
+
+
+def _fit_pix_to_disc(
+    led: SimLed,
+    rim_px: FloatArray,
+    centre_px: FloatArray,
+    R: FloatArray,
+    t: FloatArray,
+    camera: CameraModel,
+) -> FloatArray:
+    """Homography (3, 3) from image pixels to the lamp's disc coordinates (units of R).
+
+    Fitted (least squares, ``cv2.findHomography`` method 0) to the projected rim (ρ = 1), an inner ring
+    (ρ = ½) and the centre. Under a pinhole it is exact (a plane's image is a homography); with lens
+    distortion it is the best plane-to-image homography over the lamp, which distortion bends only
+    slightly across one lamp.
+    """
+    inner_world, inner_xy = _disc_ring(led, 0.5, _PROFILE_RING_POINTS)
+    inner_px, _ = project_points(inner_world, R, t, camera.K, camera.distortion)
+    a = np.linspace(0.0, 2.0 * math.pi, rim_px.shape[0], endpoint=False)
+    rim_xy = np.stack([np.cos(a), np.sin(a)], axis=1)
+    src = np.concatenate([rim_px, inner_px, centre_px.reshape(1, 2)]).astype(np.float64)
+    dst = np.concatenate([rim_xy, inner_xy, np.zeros((1, 2))]).astype(np.float64)
+    H, _ = cv2.findHomography(src, dst, 0)
+    if H is None or not np.all(np.isfinite(H)):  # pragma: no cover - degenerate (edge-on) lamp
+        # fall back to the least-squares affine map: [x y] = [u v 1] @ A
+        A, *_ = np.linalg.lstsq(np.column_stack([src, np.ones(len(src))]), dst, rcond=None)
+        H = np.vstack([A.T, [0.0, 0.0, 1.0]])
+    return np.asarray(H, dtype=np.float64)
+
+
+def _halo_margin_px(
+    led: SimLed, rim_px: FloatArray, R: FloatArray, t: FloatArray, camera: CameraModel, opts: SimOptions
+) -> int:
+    """Extra render margin (px) so the box holds the halo out to ρ = 1 + halo_width_fraction."""
+    if opts.lamp_profile != "halo" or opts.halo_level <= 0:
+        return 0
+    outer_world, _ = _disc_ring(led, 1.0 + opts.halo_width_fraction, _PROFILE_RING_POINTS)
+    outer_px, outer_depth = project_points(outer_world, R, t, camera.K, camera.distortion)
+    if np.all(outer_depth > 1e-6) and np.all(np.isfinite(outer_px)):
+        grow = np.concatenate(
+            [rim_px.min(axis=0) - outer_px.min(axis=0), outer_px.max(axis=0) - rim_px.max(axis=0)]
+        )
+        return math.ceil(max(0.0, float(grow.max()))) + 1
+    # the outer ring reaches behind the camera: scale the rim's extent instead
+    extent = float(np.max(rim_px.max(axis=0) - rim_px.min(axis=0)))
+    return math.ceil(opts.halo_width_fraction * extent) + 1
+
+
+def _apply_profile(
+    cov: NDArray[np.float32], bu0: int, bv0: int, profile: _LampProfile, opts: SimOptions
+) -> NDArray[np.float32]:
+    """Weight the coverage by the lamp's luminance map (module docstring, step 2), same shape."""
+    height, width = cov.shape
+    # homography in box-local pixel coordinates (u − bu0, v − bv0): small terms, float32 is enough
+    h = (profile.pix_to_disc @ np.array([[1.0, 0.0, bu0], [0.0, 1.0, bv0], [0.0, 0.0, 1.0]])).astype(
+        np.float32
+    )
+    uu = np.arange(width, dtype=np.float32)
+    vv = np.arange(height, dtype=np.float32)
+    # (x, y) = (h₀·p, h₁·p) / (h₂·p), p = (u, v, 1): each row of h on the pixel grid, shape (height, width)
+    den = (h[2, 1] * vv + h[2, 2])[:, None] + (h[2, 0] * uu)[None, :]
+    inv_den = np.float32(1.0) / den
+    x = ((h[0, 1] * vv + h[0, 2])[:, None] + (h[0, 0] * uu)[None, :]) * inv_den
+    y = ((h[1, 1] * vv + h[1, 2])[:, None] + (h[1, 0] * uu)[None, :]) * inv_den
+    rho2 = x * x + y * y
+    off_plane = None
+    if float(den.min()) * float(den.max()) <= 0 or float(den.flat[0]) * profile.den_sign < 0:
+        # the disc plane's horizon line crosses the box: pixels beyond it do not see the disc
+        off_plane = den * np.float32(profile.den_sign) <= 0
+        rho2[off_plane] = np.inf
+    if opts.lamp_profile == "diffuser":
+        # L(ρ) = edge + (1 − edge)·(1 − ρ²)^p, clamped to the edge level at and beyond the rim
+        edge = np.float32(opts.diffuser_edge_level)
+        inside = cv2.pow(np.maximum(np.float32(1.0) - rho2, np.float32(0.0)), float(opts.diffuser_exponent))
+        lum_in = edge + (np.float32(1.0) - edge) * inside
+    else:
+        lum_in = None  # uniform disc
+    lum_out = None
+    if opts.lamp_profile == "halo" and opts.halo_level > 0:
+        # glow beyond the rim: halo_level·(1 − smoothstep(s)), s = (ρ − 1)/width clipped to [0, 1]
+        s = np.sqrt(rho2)
+        s -= np.float32(1.0)
+        s *= np.float32(1.0 / opts.halo_width_fraction)
+        np.clip(s, np.float32(0.0), np.float32(1.0), out=s)
+        lum_out = np.float32(opts.halo_level) * (
+            np.float32(1.0) - s * s * (np.float32(3.0) - np.float32(2.0) * s)
+        )
+    if profile.gradient_dir is not None:
+        # linear gradient 1 + (g/2)·(x cos θ + y sin θ): rim-to-rim change g, never negative
+        c, sn = profile.gradient_dir
+        half_g = np.float32(0.5 * opts.brightness_gradient)
+        grad = np.float32(half_g * c) * x + np.float32(half_g * sn) * y
+        grad += np.float32(1.0)
+        np.maximum(grad, np.float32(0.0), out=grad)
+        if off_plane is not None:
+            grad[off_plane] = 0.0
+        lum_in = grad if lum_in is None else lum_in * grad
+        if lum_out is not None:
+            lum_out *= grad
+    out = cov if lum_in is None else cov * lum_in
+    if lum_out is not None:
+        # the uncovered part of each pixel sees the halo
+        out = out + (np.float32(1.0) - cov) * lum_out
+    return np.ascontiguousarray(out, dtype=np.float32)
 
 
 def _pose_at(
@@ -540,7 +943,8 @@ def simulate_frame(
     options : SimOptions, optional
         Defaults to ``SimOptions()``.
     rng : numpy.random.Generator
-        Source of the frame start time, the lamp phases and the sensor noise.
+        Source of, in this order, the frame start time, the lamp phases, the gradient directions
+        (only if ``options.brightness_gradient > 0``) and the sensor noise.
 
     Returns
     -------
@@ -584,6 +988,12 @@ def simulate_frame(
     # random timing: a frame start on the common clock, and each controller's own phase (§1.1: t0)
     frame_start_s = float(rng.uniform(0.0, 1.0))
     phases = [frame_start_s + float(rng.uniform(0.0, led.waveform.period_s)) for led in leds]
+    # luminance-gradient directions θ (step 2), drawn only when the gradient is on so that the
+    # default stream of draws is unchanged
+    gradient_dirs: list[tuple[float, float] | None] = [None] * len(leds)
+    if opts.brightness_gradient > 0:
+        angles = rng.uniform(0.0, 2.0 * math.pi, size=len(leds))
+        gradient_dirs = [(math.cos(a), math.sin(a)) for a in angles]
 
     # each rendered lamp: its box (u0, v0, u1, v1) (exclusive ends) and expected DN above ambient there
     contributions: list[tuple[tuple[int, int, int, int], NDArray[np.float32]]] = []
@@ -592,7 +1002,7 @@ def simulate_frame(
     extra_kernel = _line_kernel(opts.motion_blur_px, math.radians(opts.motion_blur_angle_deg))
     bloom_reach = math.ceil(3.0 * opts.bloom_length_px) if opts.bloom_spill_fraction > 0 else 0
 
-    for led, phase_s in zip(leds, phases):
+    for led, phase_s, gradient_dir in zip(leds, phases, gradient_dirs):
         centre_px, depth = project_points(led.position_world_m[None], R, t, camera.K, camera.distortion)
         centre = centre_px.reshape(2)
         depth_m = float(depth[0])
@@ -638,6 +1048,12 @@ def simulate_frame(
                 + 2
                 + bloom_reach
             )
+            profile = None
+            if opts.profile_active:
+                pix_to_disc = _fit_pix_to_disc(led, rim_px, centre, R, t, camera)
+                den_c = float(pix_to_disc[2] @ np.array([centre[0], centre[1], 1.0]))
+                profile = _LampProfile(pix_to_disc, gradient_dir, math.copysign(1.0, den_c))
+                margin += _halo_margin_px(led, rim_px, R, t, camera, opts)
             bu0 = max(0, math.floor(min(u_min, rendered_centre[0] - (centre[0] - u_min))) - margin)
             bv0 = max(0, math.floor(min(v_min, rendered_centre[1] - (centre[1] - v_min))) - margin)
             bu1 = min(W, math.ceil(max(u_max, rendered_centre[0] + (u_max - centre[0]))) + margin + 1)
@@ -646,7 +1062,19 @@ def simulate_frame(
             if inside and bu1 > bu0 and bv1 > bv0:
                 # the coverage raster is built on a box unclipped by the skew margin so remap has data
                 cov = _render_coverage(
-                    rim_px, bu0, bv0, bu1, bv1, centre, vel, moving, camera, v_mid, opts, extra_kernel
+                    rim_px,
+                    bu0,
+                    bv0,
+                    bu1,
+                    bv1,
+                    centre,
+                    vel,
+                    moving,
+                    camera,
+                    v_mid,
+                    opts,
+                    extra_kernel,
+                    profile,
                 )
                 if float(cov.max()) > 0:
                     visible = True
@@ -662,6 +1090,11 @@ def simulate_frame(
                     t_row0 = phase_s + rows * camera.row_time_s
                     level = led.waveform.mean_level(t_row0, t_row0 + camera.exposure_s).astype(np.float32)
                     peak = np.float32(opts.led_peak_dn * led.brightness)
+                    if opts.emission_order > 0:
+                        # docs/physics.md §2.1: luminance × cos^m φ, cos φ = n_L·(t − p)/|t − p|
+                        to_cam = t - led.position_world_m
+                        cos_phi = float(np.dot(to_cam, led.facing_world)) / float(np.linalg.norm(to_cam))
+                        peak = np.float32(opts.led_peak_dn * led.brightness * cos_phi**opts.emission_order)
                     contributions.append(((bu0, bv0, bu1, bv1), cov * (level[:, None] * peak)))
         truths.append(
             LedTruth(
@@ -679,7 +1112,10 @@ def simulate_frame(
             )
         )
 
-    image = _sensor(H, W, contributions, opts, gain, rng)
+    if opts.isp_active:
+        image = _sensor_isp(H, W, contributions, opts, gain, rng, camera.K)
+    else:
+        image = _sensor(H, W, contributions, opts, gain, rng)
     if opts.jpeg_quality is not None:
         ok, buf = cv2.imencode(".jpg", image, [int(cv2.IMWRITE_JPEG_QUALITY), int(opts.jpeg_quality)])
         if not ok:  # pragma: no cover - OpenCV always encodes a uint8 grey image
@@ -713,10 +1149,28 @@ def _render_coverage(
     v_mid: float,
     opts: SimOptions,
     extra_kernel: FloatArray | None,
+    profile: _LampProfile | None = None,
 ) -> NDArray[np.float32]:
-    """Lamp coverage in box [bu0, bu1) × [bv0, bv1) after skew, motion blur and optical blur."""
+    """Lamp coverage in box [bu0, bu1) × [bv0, bv1), luminance-weighted (step 2) if ``profile`` is
+    given, after skew, motion blur and optical blur."""
     width, height = bu1 - bu0, bv1 - bv0
-    cov = _coverage(rim_px, bu0, bv0, width, height)
+    if profile is None:
+        cov = _coverage(rim_px, bu0, bv0, width, height)
+    else:
+        # the box may hold a wide halo margin: raster the disc only over the rim's own pixels
+        tu0 = min(max(bu0, math.floor(float(rim_px[:, 0].min())) - 1), bu1 - 1)
+        tv0 = min(max(bv0, math.floor(float(rim_px[:, 1].min())) - 1), bv1 - 1)
+        tu1 = max(min(bu1, math.ceil(float(rim_px[:, 0].max())) + 2), tu0 + 1)
+        tv1 = max(min(bv1, math.ceil(float(rim_px[:, 1].max())) + 2), tv0 + 1)
+        disc = _coverage(rim_px, tu0, tv0, tu1 - tu0, tv1 - tv0)
+        cov = np.zeros((height, width), dtype=np.float32)
+        # step 2: luminance map in the lamp's disc coordinates, before motion and blur; only a halo
+        # puts light outside the rim's pixels
+        if opts.lamp_profile == "halo" and opts.halo_level > 0:
+            cov[tv0 - bv0 : tv1 - bv0, tu0 - bu0 : tu1 - bu0] = disc
+            cov = _apply_profile(cov, bu0, bv0, profile, opts)
+        else:
+            cov[tv0 - bv0 : tv1 - bv0, tu0 - bu0 : tu1 - bu0] = _apply_profile(disc, tu0, tv0, profile, opts)
     if moving and np.any(vel != 0):
         # row v sees the scene (v − v_mid)·t_row after the reference: the lamp is displaced by vel·τ,
         # so output pixel (u, v) samples the static coverage at (u, v) − vel·τ(v)
@@ -866,6 +1320,18 @@ def _sensor_region(
     expected_dn: NDArray[np.float32], opts: SimOptions, gain: float, rng: np.random.Generator
 ) -> NDArray[np.uint8]:
     """Expected DN → e⁻ → Poisson shot noise → full-well clip + bloom → read noise → 8-bit (§1.5, §1.6)."""
+    return _quantise(_sensor_region_linear(expected_dn, opts, gain, rng))
+
+
+def _quantise(signal_dn: NDArray[np.float32]) -> NDArray[np.uint8]:
+    """8-bit quantisation (§1.6): round to the nearest code (half to even), clip to 0–255."""
+    return np.clip(np.rint(signal_dn), 0, 255).astype(np.uint8)
+
+
+def _sensor_region_linear(
+    expected_dn: NDArray[np.float32], opts: SimOptions, gain: float, rng: np.random.Generator
+) -> NDArray[np.float32]:
+    """Expected DN → e⁻ → shot noise → full-well clip + bloom → read noise → clip → DN, before rounding."""
     full_well = np.float32(opts.full_well_e)
     electrons = expected_dn / np.float32(gain)  # DN → e⁻ (÷ conversion gain)
     if opts.noise:
@@ -885,5 +1351,183 @@ def _sensor_region(
         # §1.6, signal-independent part: Gaussian read noise
         electrons += np.float32(opts.read_noise_e) * rng.standard_normal(electrons.shape, dtype=np.float32)
     electrons = np.minimum(electrons, full_well)
-    # 8-bit quantisation (§1.6): round to the nearest code, clip to 0–255
-    return np.clip(np.rint(electrons * np.float32(gain)), 0, 255).astype(np.uint8)
+    # × conversion gain: e⁻ → DN (float32; rounding is the caller's last step)
+    return cast("NDArray[np.float32]", electrons * np.float32(gain))
+
+
+# ------------------------------------------------------------------------------------------------
+# ISP path (steps 6–7 with vignetting, tone curve, sharpening or black level)
+# ------------------------------------------------------------------------------------------------
+
+
+def _tone(signal_dn: NDArray[np.float32], opts: SimOptions) -> NDArray[np.float32]:
+    """Pointwise ISP on the linear 8-bit-scale signal: + black level → clip 0–255 → tone curve (step 7)."""
+    x = signal_dn + np.float32(opts.black_level_dn) if opts.black_level_dn != 0 else signal_dn
+    x = np.ascontiguousarray(np.clip(x, np.float32(0.0), np.float32(255.0)), dtype=np.float32)
+    if opts.tone_curve == "linear":
+        return x
+    if opts.tone_curve == "gamma":
+        # out = 255·(x/255)^(1/γ) = x^(1/γ) · 255^(1 − 1/γ)
+        p = 1.0 / float(opts.gamma)
+        return cast("NDArray[np.float32]", cv2.pow(x, p) * np.float32(255.0 ** (1.0 - p)))
+    # IEC 61966-2-1 (sRGB): V = 12.92·L for L ≤ 0.0031308, else 1.055·L^(1/2.4) − 0.055 (physics.md §7b),
+    # L = x/255, out = 255·V
+    p = 1.0 / 2.4
+    out = cast("NDArray[np.float32]", cv2.pow(x, p) * np.float32(1.055 * 255.0 ** (1.0 - p)))
+    out -= np.float32(0.055 * 255.0)
+    low = x <= np.float32(0.0031308 * 255.0)
+    if low.any():  # the linear toe (x ≤ 0.8 DN) is rare at any sensible ambient level
+        out[low] = x[low] * np.float32(12.92)
+    return out
+
+
+def _row_strips(H: int, W: int) -> list[tuple[int, int]]:
+    """Row ranges [s, e) of ≈ 2¹⁹ pixels: whole-frame float work is done strip by strip (cache-sized
+    temporaries instead of frame-sized ones, which matters for 40 MP frames)."""
+    rows = max(1, _STRIP_PIXELS // max(W, 1))
+    return [(s, min(H, s + rows)) for s in range(0, H, rows)]
+
+
+def _sharpen_quantise(frame: NDArray[np.float32], opts: SimOptions) -> NDArray[np.uint8]:
+    """Unsharp mask y + a·(y − G_σ * y), clipped to 0–255, then 8-bit rounding (step 7).
+
+    Done in row strips padded by the Gaussian's reach, so every output row sees exactly the rows the
+    whole-frame filter would (frame edges: reflect-101).
+    """
+    H, W = frame.shape
+    image = np.empty((H, W), dtype=np.uint8)
+    a = float(opts.sharpen_amount)
+    sigma = float(opts.sharpen_sigma_px)
+    pad = math.ceil(4.0 * sigma) + 2  # cv2's float32 Gaussian reaches round(4σ) rows
+    for s, e in _row_strips(H, W):
+        if a <= 0:
+            image[s:e] = _quantise(frame[s:e])
+            continue
+        lo, hi = max(0, s - pad), min(H, e + pad)
+        block = frame[lo:hi]
+        smooth = cv2.GaussianBlur(
+            block, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REFLECT_101
+        )
+        # unsharp mask: (1 + a)·y − a·(G_σ * y)
+        sharp = cast("NDArray[np.float32]", cv2.addWeighted(block, 1.0 + a, smooth, -a, 0.0))
+        image[s:e] = _quantise(sharp[s - lo : e - lo])
+    return image
+
+
+@functools.lru_cache(maxsize=64)
+def _standard_quantile_table(lam_e: float, read_noise_e: float) -> NDArray[np.float32]:
+    """Standardised quantiles of the ambient pixel's pre-quantisation signal, shape (65536,).
+
+    X = N + σ_r·Z electrons, N ~ Poisson(λ), Z ~ N(0, 1) (§1.6); entry k is the quantile of
+    (X − λ)/√(λ + σ_r²) at u_k = (k + ½)/65536, so a 16-bit uniform draw k gives an exact sample of X
+    (to the 2⁻¹⁶ probability resolution) as λ + √(λ + σ_r²)·q_k. The CDF
+    ``F(x) = P(N < n₀(x)) + Σ_{|x − n| ≲ 6σ} p(n)·Φ((x − n)/σ)`` is evaluated on a 0.01-σ grid and
+    inverted by linear interpolation. σ is floored at 0.5 e⁻ (a smooth table even without read
+    noise; this changes only the shape, not the scale, which the caller takes from the true σ_r).
+    For another level λ' the caller reuses this table with λ''s own mean and σ: exact mean and
+    variance, third cumulant off by |λ'^(−½) − λ^(−½)| in skewness.
+    """
+    sigma = max(read_noise_e, 0.5)
+    sd = math.sqrt(lam_e + sigma * sigma)
+    z = np.linspace(-7.0, 7.0, 1401)  # u_k reaches z ≈ ±4.3; skew moves it by < 1
+    x = lam_e + sd * z
+    spread = 12.0 * math.sqrt(lam_e) + 12.0
+    n_lo = max(0, math.floor(lam_e - spread))
+    n = np.arange(n_lo, math.ceil(lam_e + spread) + 1)
+    p_n = stats.poisson.pmf(n, lam_e) if lam_e > 0 else (n == 0).astype(float)
+    p_n = p_n / p_n.sum()
+    below = np.concatenate([[0.0], np.cumsum(p_n)])  # below[j] = P(N < n_lo + j)
+    reach = math.ceil(6.0 * sigma)  # Φ(±6) = 1 − 1e-9: the window's ends are fully in or out
+    first = np.floor(x).astype(np.int64) - reach  # window of n that are not ≈ fully below x
+    nn = first[:, None] + np.arange(2 * reach + 2)[None, :]
+    idx = nn - n_lo
+    valid = (idx >= 0) & (idx < n.size)
+    p_win = np.where(valid, p_n[np.clip(idx, 0, n.size - 1)], 0.0)
+    cdf = below[np.clip(first - n_lo, 0, n.size)] + np.sum(
+        p_win * special.ndtr((x[:, None] - nn) / sigma), axis=1
+    )
+    cdf = np.maximum.accumulate(np.clip(cdf, 0.0, 1.0))
+    u = (np.arange(_TABLE_SIZE, dtype=float) + 0.5) / _TABLE_SIZE
+    q = np.interp(u, cdf, z).astype(np.float32)
+    q.setflags(write=False)
+    return q
+
+
+def _sensor_isp(
+    H: int,
+    W: int,
+    contributions: list[tuple[tuple[int, int, int, int], NDArray[np.float32]]],
+    opts: SimOptions,
+    gain: float,
+    rng: np.random.Generator,
+    K: FloatArray,
+) -> NDArray[np.uint8]:
+    """The 8-bit frame through vignetting, the sensor chain and the ISP (steps 6–7).
+
+    The background is one 16-bit draw per pixel (the same draw as :func:`_sample_background`'s, so the
+    order of draws is unchanged) mapped through :func:`_standard_quantile_table` to the linear
+    pre-quantisation signal of its (vignetted) ambient level; lamp boxes go through
+    :func:`_sensor_region_linear`. The tone curve is pointwise, so it is applied to the background and
+    to each box separately. Without vignetting every background pixel has the same law, so the curve
+    (and, without sharpening, the rounding) is applied to the 65 536-entry table instead of the frame.
+    """
+    full_well_dn = np.float32(opts.full_well_e * gain)
+    ambient = float(opts.ambient_dn)
+    vig = float(opts.vignetting)
+    # step 6, vignetting 1 − v·(r/r_corner)², r² = (u − c_x)² + (v − c_y)², r_corner to the farthest corner
+    cx, cy = float(K[0, 2]), float(K[1, 2])
+    r_corner2 = max((u - cx) ** 2 + (v - cy) ** 2 for u in (0.0, W - 1.0) for v in (0.0, H - 1.0))
+    loss_u = (vig / max(r_corner2, 1e-12)) * (np.arange(W, dtype=np.float64) - cx) ** 2
+    loss_v = (vig / max(r_corner2, 1e-12)) * (np.arange(H, dtype=np.float64) - cy) ** 2
+
+    draws = rng.integers(0, _TABLE_SIZE, size=(H, W), dtype=np.uint16) if opts.noise else None
+    read_var_dn2 = np.float32((gain * opts.read_noise_e) ** 2)
+    q = None
+    if opts.noise:
+        # reference level: the geometric mean of the frame's ambient range ambient·[1 − v, 1]
+        q = _standard_quantile_table(ambient * math.sqrt(1.0 - vig) / gain, float(opts.read_noise_e))
+    boxes = _merge_boxes([box for box, _ in contributions])
+
+    def _box_signal(box: tuple[int, int, int, int]) -> NDArray[np.float32]:
+        """Toned linear signal of a merged lamp box: expected DN × vignetting → sensor → tone curve."""
+        bu0, bv0, bu1, bv1 = box
+        expected = np.full((bv1 - bv0, bu1 - bu0), opts.ambient_dn, dtype=np.float32)
+        for (cu0, cv0, cu1, cv1), contrib in contributions:
+            if cu0 >= bu0 and cv0 >= bv0 and cu1 <= bu1 and cv1 <= bv1:
+                expected[cv0 - bv0 : cv1 - bv0, cu0 - bu0 : cu1 - bu0] += contrib
+        if vig > 0:
+            expected *= (1.0 - loss_v[bv0:bv1, None] - loss_u[None, bu0:bu1]).astype(np.float32)
+        return _tone(_sensor_region_linear(expected, opts, gain, rng), opts)
+
+    if vig == 0:
+        # uniform background law: tone the table, ISP(min(ambient + sd·q_k, FW)), sd² = gain·A + (gain σ_r)²
+        if q is not None:
+            sd_dn = math.sqrt(gain * ambient + float(read_var_dn2))
+            table = _tone(np.minimum(np.float32(ambient) + np.float32(sd_dn) * q, full_well_dn), opts)
+        else:
+            table = _tone(np.full((1,), min(ambient, float(full_well_dn)), dtype=np.float32), opts)
+        if opts.sharpen_amount <= 0:
+            codes = _quantise(table)
+            image = np.take(codes, draws) if draws is not None else np.full((H, W), codes[0], dtype=np.uint8)
+            for box in boxes:
+                bu0, bv0, bu1, bv1 = box
+                image[bv0:bv1, bu0:bu1] = _quantise(_box_signal(box))
+            return image
+        frame = np.empty((H, W), dtype=np.float32)
+        for s, e in _row_strips(H, W):
+            frame[s:e] = np.take(table, draws[s:e]) if draws is not None else table[0]
+    else:
+        # vignetted ambient A(u, v) = ambient·(1 − loss), sampled as A + sd(A)·q (exact mean/variance)
+        amb_v = (ambient * (1.0 - loss_v)).astype(np.float32)
+        amb_u = (ambient * loss_u).astype(np.float32)
+        frame = np.empty((H, W), dtype=np.float32)
+        for s, e in _row_strips(H, W):
+            amb = amb_v[s:e, None] - amb_u[None, :]
+            if q is not None and draws is not None:
+                sd = cv2.sqrt(amb * np.float32(gain) + read_var_dn2)
+                amb = amb + sd * np.take(q, draws[s:e])
+            frame[s:e] = _tone(np.minimum(amb, full_well_dn), opts)
+    for box in boxes:
+        bu0, bv0, bu1, bv1 = box
+        frame[bv0:bv1, bu0:bu1] = _box_signal(box)
+    return _sharpen_quantise(frame, opts)
