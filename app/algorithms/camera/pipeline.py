@@ -414,15 +414,20 @@ def map_led_problem(led: MapLed) -> str | None:
 
 def touches_border(blob: LedBlob, shape: tuple[int, ...]) -> bool:
     """True when the lamp is cut by the frame edge: its outline (fitted through its lit rows, so a dark
-    stripe on the edge rows does not hide the cut) reaches past it, or its bounding box comes within
+    stripe on the edge rows does not hide the cut) reaches past it, or its pixels come within
     :data:`BORDER_MARGIN_PX` of it."""
-    u0, v0, width, height = blob.bbox
-    return (
-        blob.cut_by_edge
-        or u0 <= BORDER_MARGIN_PX
-        or v0 <= BORDER_MARGIN_PX
-        or u0 + width >= shape[1] - BORDER_MARGIN_PX
-        or v0 + height >= shape[0] - BORDER_MARGIN_PX
+    if blob.cut_by_edge:
+        return True
+    u0, v0, _, _ = blob.bbox
+    rows = np.flatnonzero(blob.mask.any(axis=1))
+    cols = np.flatnonzero(blob.mask.any(axis=0))
+    if rows.size == 0:
+        return False
+    return bool(
+        u0 + cols[0] <= BORDER_MARGIN_PX
+        or v0 + rows[0] <= BORDER_MARGIN_PX
+        or u0 + cols[-1] >= shape[1] - 1 - BORDER_MARGIN_PX
+        or v0 + rows[-1] >= shape[0] - 1 - BORDER_MARGIN_PX
     )
 
 
@@ -735,13 +740,8 @@ def locate_from_frame(
         )
     pose_options: dict[str, Any] = {}
     if solver == "pose":
-        import inspect  # TEMP: until the pose solver takes these options
-
-        from app.algorithms.camera.solve_pose import solve_pose  # TEMP
-
-        if "map_sigma_m" in inspect.signature(solve_pose).parameters:
-            pose_options = {"map_sigma_m": venue.map_sigma_m, "diameter_rel_sigma": venue.lamp_size_sigma_rel,
-                            "diameter_bias": venue.lamp_size_bias}  # fmt: skip
+        pose_options = {"map_sigma_m": venue.map_sigma_m, "diameter_rel_sigma": venue.lamp_size_sigma_rel,
+                        "diameter_bias": venue.lamp_size_bias}  # fmt: skip
         pose_options.update(stated)
     start = time.perf_counter()
     prepared, intrinsics, row_time_s, to_upload_px = prepare_frame(grey, camera, rotation_deg=rotation_deg)

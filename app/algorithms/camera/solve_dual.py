@@ -1,9 +1,16 @@
 """Paper A's dual-LED positioning (§2.3 (1), eqs 1–4) and the ±θ method it replaced (§4.1, eq. 8).
 
-Both assume the phone lies flat, screen up, with a camera looking out of the screen (front camera),
-so the image plane is parallel to the ceiling. See :mod:`app.algorithms.camera.solve_single` for why,
-in our frames, the map from the camera's (x, y) to the venue's (x, y) is then a *proper* 2-D rotation
-(no mirror).
+Both assume the camera looks straight up, so the image plane is parallel to the ceiling: Paper A's
+phone lies flat, screen up, with its front camera; a rear camera does the same on a phone lying face
+down. See :mod:`app.algorithms.camera.solve_single` for why, in our frames, the map from the camera's
+(x, y) to the venue's (x, y) is then a *proper* 2-D rotation (no mirror) for any upward camera.
+
+Any camera orientation: eqs 1–4 only use the camera's own image (pixel directions, offsets from the
+principal point, f) and yield the camera's rotation about the vertical, ``R_world_cam = Rz(α − β)``;
+the device only enters through the reported heading, ``R_world_device = R_world_cam·R_device_camᵀ``.
+So the rays need no other transformation than ``R_device_cam`` on the way back, and any
+``R_device_cam`` (front, rear, …) is accepted; for a rear camera on a face-down phone this is exactly
+the front-camera computation (``Ry(π)·R_rear = R_front``, solve_single's module docstring).
 
 Angles (our frames)
 -------------------
@@ -43,7 +50,6 @@ from app.algorithms.camera.intrinsics import (
     validate_observation,
 )
 from app.algorithms.camera.results import LedObservation, PoseEstimate
-from app.algorithms.camera.solve_single import upward_camera_problem
 
 METHOD = "dual"
 METHOD_LEGACY = "dual_legacy"
@@ -87,9 +93,6 @@ class LegacyCandidate:
 def _pair_geometry(
     obs_a: LedObservation, obs_b: LedObservation, camera: CameraIntrinsics, method: str
 ) -> _PairGeometry | PoseEstimate:
-    problem = upward_camera_problem(camera)
-    if problem is not None:
-        return PoseEstimate(success=False, method=method, reason=problem)
     A = np.asarray(obs_a.position_world_m, dtype=float)
     B = np.asarray(obs_b.position_world_m, dtype=float)
     a = np.array([obs_a.u_px, obs_a.v_px], dtype=float)
@@ -156,7 +159,8 @@ def solve_dual(
     obs_a, obs_b : LedObservation
         Two LEDs (image centres px, venue positions (3,) m). Order does not matter.
     camera : CameraIntrinsics
-        Front camera looking up; the principal point is the paper's image centre.
+        Any camera, assumed to look straight up (front camera on a screen-up phone, rear camera on a
+        face-down one, module docstring); the principal point is the paper's image centre.
     imu : ImuAttitude, optional
         Accepted for a uniform signature and validated, but not used: the method takes θ from the
         geometry (eq. 4) and assumes the phone is flat.
@@ -165,8 +169,8 @@ def solve_dual(
     -------
     PoseEstimate
         ``method="dual"``; position (3,) m with z from f·D1/D2; ``R_world_cam = Rz(α − β)``;
-        ``heading_deg`` of the device implied by θ. Failure (degenerate geometry, camera not looking
-        up) has ``success=False`` and a reason.
+        ``heading_deg`` of the device implied by θ (through ``R_device_cam``). Failure (degenerate
+        geometry) has ``success=False`` and a reason.
 
     Raises
     ------
@@ -186,7 +190,8 @@ def solve_dual(
     from_a, from_b = _positions(geom, ccw_rad)
     # Paper A eq. 2 gives the same point from A and from B; average the two (identical up to rounding)
     position_world_m = 0.5 * (from_a + from_b)
-    # flat phone: the optical axis is venue +z and the image frame is turned by −θ about it
+    # upward camera: the optical axis is venue +z and the image frame is turned by −θ about it (any
+    # R_device_cam: the device enters only through the heading below)
     R_world_cam = geometry.rot_z(ccw_rad)
     heading_deg = geometry.heading_of_device(R_world_cam @ camera.R_device_cam.T)
     return PoseEstimate(

@@ -32,14 +32,22 @@ METHODS: tuple[str, ...] = ("pose", "dual", "dual_legacy", "single")
 
 
 class PoseOptions(TypedDict, total=False):
-    """The keyword options of :func:`solve_pose` that :func:`solve_camera_fix` forwards."""
+    """The keyword options of :func:`solve_pose` that :func:`solve_camera_fix` forwards.
+
+    The client's stated accuracies (``pixel_sigma_px``, ``heading_sigma_deg``, ``tilt_sigma_deg``)
+    and the venue's (``map_sigma_m``, ``diameter_rel_sigma``) weight the fit and its covariance; see
+    :func:`solve_pose` for units and defaults. A test keeps these keys equal to solve_pose's options.
+    """
 
     pixel_sigma_px: float
     diameter_sigma_px: float
     heading_sigma_deg: float
     tilt_sigma_deg: float
-    outlier_threshold_px: float
+    outlier_threshold_px: float | None
     diameter_model: Literal["major_axis", "area_equivalent"]
+    map_sigma_m: float
+    diameter_rel_sigma: float
+    diameter_bias: float
 
 
 def rank_by_centrality(
@@ -65,7 +73,7 @@ def solve_camera_fix(
     observations : sequence of LedObservation, length N ≥ 0
         Decoded LEDs of the frame.
     camera : CameraIntrinsics
-        The camera that took it.
+        The camera that took it (any orientation in the phone; the paper methods assume it looks up).
     imu : ImuAttitude or None
         Orientation sensor reading at capture (the paper methods need its heading only for N = 1).
     method : {"pose", "dual", "dual_legacy", "single"}
@@ -75,8 +83,9 @@ def solve_camera_fix(
         reference [12] system itself had no single-LED mode; the fallback keeps the comparison fair).
         ``"single"``: the single-LED method on the most central LED whatever N.
     **pose_options
-        Keyword options forwarded to :func:`solve_pose` (sigmas, outlier threshold, diameter_model);
-        only for "pose".
+        Keyword options forwarded to :func:`solve_pose` (:class:`PoseOptions`: the client's pixel and
+        IMU sigmas, the venue's map and lamp-size sigmas, size bias, outlier override,
+        diameter_model); only for "pose".
 
     Returns
     -------
@@ -115,4 +124,4 @@ def solve_camera_fix(
     return solve_single(ranked[0], camera, imu)
 
 
-__all__ = ["METHODS", "Method", "rank_by_centrality", "solve_camera_fix"]
+__all__ = ["METHODS", "Method", "PoseOptions", "rank_by_centrality", "solve_camera_fix"]

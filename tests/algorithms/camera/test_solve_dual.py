@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from app.algorithms import geometry
-from app.algorithms.camera.intrinsics import ImuAttitude
+from app.algorithms.camera.intrinsics import CameraIntrinsics, ImuAttitude
 from app.algorithms.camera.results import LedObservation
 from app.algorithms.camera.solve_dual import (
     LEGACY_THRESHOLD_M,
@@ -41,6 +41,29 @@ def test_dual_is_exact_on_a_flat_phone_at_every_heading(heading_deg):
             geometry.R_world_device_from_attitude(heading_deg) @ CAMERA_IDEAL.R_device_cam,
             atol=1e-12,
         )
+
+
+REAR_IDEAL = CameraIntrinsics.from_pinhole(
+    1000.0, 1000.0, 640.0, 480.0, width_px=1280, height_px=960, R_device_cam=geometry.R_DEVICE_REAR_CAMERA
+)
+
+
+@pytest.mark.parametrize("heading_deg", [0.0, 45.0, 90.0, 200.0, 355.0])
+def test_dual_rear_camera_on_a_face_down_phone_is_exact(heading_deg):
+    # the rear camera looks straight up when the phone lies face down (roll 180°): the same geometry
+    obs = {o.led_id: o for o in observe(T_PAIR, heading_deg, 0.0, 180.0, REAR_IDEAL)}
+    a, b = obs[4], obs[5]
+    est = solve_dual(a, b, REAR_IDEAL)
+    assert est.success, est.reason
+    # 1e-9 m: upward camera, no distortion → eqs 1–4 exact up to rounding, as for the front camera
+    np.testing.assert_allclose(est.position_world_m, T_PAIR, atol=1e-9)
+    assert abs(geometry.angle_diff_deg(est.heading_deg, heading_deg)) < 1e-9
+    truth_R = geometry.R_world_device_from_attitude(heading_deg, 0.0, 180.0) @ REAR_IDEAL.R_device_cam
+    np.testing.assert_allclose(est.R_world_cam, truth_R, atol=1e-12)
+    legacy = solve_dual_legacy(a, b, REAR_IDEAL)
+    assert legacy.success
+    if not legacy.reason:  # the legacy method's own flaw (averaging) aside, it is exact too
+        np.testing.assert_allclose(legacy.position_world_m, T_PAIR, atol=1e-9)
 
 
 def test_dual_theta_is_the_clockwise_image_rotation():

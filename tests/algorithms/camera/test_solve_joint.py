@@ -89,3 +89,51 @@ def test_joint_no_fix_lost_while_one_led_decodes_and_pose_is_best():
     # pose: ≈ 1.7 cm expected (see test_solve_pose); the paper methods ≈ 10–15 cm at these tilts
     assert means["pose"] < 0.03
     assert all(means["pose"] < 0.5 * means[m] for m in ("dual", "dual_legacy", "single"))
+
+
+def test_joint_pose_options_match_solve_pose_and_are_forwarded():
+    """PoseOptions lists exactly solve_pose's keyword options, and the stated accuracies reach it."""
+    import inspect
+    from typing import get_type_hints
+
+    from app.algorithms.camera.solve_joint import PoseOptions
+    from app.algorithms.camera.solve_pose import solve_pose
+
+    keyword_only = {
+        name
+        for name, p in inspect.signature(solve_pose).parameters.items()
+        if p.kind is inspect.Parameter.KEYWORD_ONLY
+    }
+    assert set(get_type_hints(PoseOptions)) == keyword_only
+
+    rng = np.random.default_rng(21)
+    t, att = POSES[3]
+    obs = observe(t, *att, rng=rng, centre_sigma_px=1.0, diameter_sigma_px=1.0)
+    imu = noisy_imu(rng, *att)
+    stated: PoseOptions = {"pixel_sigma_px": 1.5, "heading_sigma_deg": 5.0, "tilt_sigma_deg": 1.0,
+                           "map_sigma_m": 0.03, "diameter_rel_sigma": 0.1}  # fmt: skip
+    default = solve_camera_fix(obs, CAMERA, imu)
+    forwarded = solve_camera_fix(obs, CAMERA, imu, **stated)
+    direct = solve_pose(obs, CAMERA, imu, **stated)
+    assert default.success and forwarded.success
+    np.testing.assert_array_equal(forwarded.covariance_m2, direct.covariance_m2)  # same call underneath
+    # every stated σ is larger than the default, so the fix must claim less: a larger 3-D covariance
+    assert np.trace(forwarded.covariance_m2) > 2.0 * np.trace(default.covariance_m2)
+
+
+def test_joint_paper_methods_accept_a_rear_camera_on_a_face_down_phone():
+    from app.algorithms import geometry
+    from app.algorithms.camera.intrinsics import CameraIntrinsics
+
+    rear = CameraIntrinsics.from_pinhole(
+        1000.0, 1000.0, 640.0, 480.0, width_px=1280, height_px=960, R_device_cam=geometry.R_DEVICE_REAR_CAMERA
+    )
+    t, heading = np.array([1.6, 1.3, 1.0]), 300.0
+    obs = observe(t, heading, 0.0, 180.0, rear)
+    assert len(obs) >= 2
+    imu = ImuAttitude(heading, 0.0, 180.0)
+    for method in ("dual", "single", "pose"):
+        est = solve_camera_fix(obs, rear, imu, method=method)
+        assert est.success, (method, est.reason)
+        # 1e-4 m: upward camera without distortion — the paper methods are exact, pose to its tolerance
+        np.testing.assert_allclose(est.position_world_m, t, atol=1e-4)

@@ -59,13 +59,66 @@ def test_single_without_heading_fails_with_reason():
     assert not est.success and "heading" in est.reason
 
 
-def test_single_needs_an_upward_camera():
-    rear = CameraIntrinsics.from_pinhole(
-        1000.0, 1000.0, 640.0, 480.0, width_px=1280, height_px=960, R_device_cam=geometry.R_DEVICE_REAR_CAMERA
-    )
+REAR_IDEAL = CameraIntrinsics.from_pinhole(
+    1000.0, 1000.0, 640.0, 480.0, width_px=1280, height_px=960, R_device_cam=geometry.R_DEVICE_REAR_CAMERA
+)
+
+
+@pytest.mark.parametrize("heading_deg", [0.0, 37.0, 90.0, 180.0, 271.5])
+def test_single_rear_camera_on_a_face_down_phone_is_exact(heading_deg):
+    # phone face down (roll 180°): the rear camera looks straight up — Paper A's geometry with another
+    # device attitude; the sensor heading (device +y) is the same one the front camera would use
+    t = np.array([1.35, 1.45, 1.4])
+    obs = [o for o in observe(t, heading_deg, 0.0, 180.0, REAR_IDEAL) if o.led_id == 5]
+    assert obs
+    est = solve_single(obs[0], REAR_IDEAL, ImuAttitude(heading_deg, 0.0, 180.0))
+    assert est.success, est.reason
+    # 0.1 mm: as the front-camera test — an upward camera without distortion makes eqs 5–6 exact
+    np.testing.assert_allclose(est.position_world_m, t, atol=1e-4)
+    truth_R = geometry.R_world_device_from_attitude(heading_deg, 0.0, 180.0) @ REAR_IDEAL.R_device_cam
+    np.testing.assert_allclose(est.R_world_cam, truth_R, atol=1e-12)
+    assert est.heading_deg == pytest.approx(heading_deg)
+
+
+def test_single_rear_camera_pointing_at_the_floor_fails_with_reason():
+    # the IMU says screen up: the rear camera looks at the floor, so it cannot be seeing a ceiling LED
     obs = LedObservation(5, 600.0, 500.0, 100.0, LED5.copy(), 0.2)
-    est = solve_single(obs, rear, ImuAttitude(0.0, 0.0, 0.0))
-    assert not est.success and "front camera" in est.reason
+    est = solve_single(obs, REAR_IDEAL, ImuAttitude(0.0, 0.0, 0.0))
+    assert not est.success and "below the horizon" in est.reason
+
+
+def test_single_camera_looking_out_of_the_top_edge_has_no_heading():
+    # optical axis = device +y: when it looks up the heading axis is vertical, no image rotation follows
+    top_edge = CameraIntrinsics.from_pinhole(
+        1000.0, 1000.0, 640.0, 480.0, width_px=1280, height_px=960,
+        R_device_cam=np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]),
+    )  # fmt: skip
+    obs = LedObservation(5, 600.0, 500.0, 100.0, LED5.copy(), 0.2)
+    est = solve_single(obs, top_edge, ImuAttitude(0.0, 90.0, 0.0))
+    assert not est.success and "top or bottom edge" in est.reason
+
+
+def test_single_any_camera_orientation_is_exact_when_it_looks_up():
+    """A camera mounted 20° off the screen normal: the phone lies tilted so that the camera looks up."""
+    from app.algorithms.camera.solve_single import flat_device_rotation
+
+    R_device_cam = geometry.rot_x(np.radians(20.0)) @ geometry.R_DEVICE_FRONT_CAMERA
+    cam = CameraIntrinsics.from_pinhole(
+        1000.0, 1000.0, 640.0, 480.0, width_px=1280, height_px=960, R_device_cam=R_device_cam
+    )
+    F = flat_device_rotation(cam)
+    np.testing.assert_allclose(F @ R_device_cam[:, 2], [0.0, 0.0, 1.0], atol=1e-12)
+    t = np.array([1.35, 1.45, 1.4])
+    heading_deg = 63.0
+    # ground truth: the device attitude Rz(−ψ')·F that points the camera up with device heading ψ
+    R_world_device = geometry.R_world_device_from_attitude(heading_deg) @ F
+    assert geometry.heading_of_device(R_world_device) == pytest.approx(heading_deg)
+    _, pitch, roll = geometry.attitude_from_R_world_device(R_world_device)
+    obs = [o for o in observe(t, heading_deg, pitch, roll, cam) if o.led_id == 5]
+    assert obs
+    est = solve_single(obs[0], cam, ImuAttitude(heading_deg, pitch, roll))
+    assert est.success, est.reason
+    np.testing.assert_allclose(est.position_world_m, t, atol=1e-4)  # exact as above
 
 
 def test_single_malformed_input_raises():
