@@ -14,6 +14,10 @@ a real venue adds:
   position is off by N(0, :data:`MAP_SIGMA_M`) per axis, and the physical lampshades differ from the
   map's diameter by a common factor U(1 − :data:`LAMP_SIZE_BIAS`, 1 + :data:`LAMP_SIZE_BIAS`) and a
   per-lamp N(0, 1 %); the installation's lamp type (flat, diffuser, halo) is drawn once for all its lamps;
+* **calibration as a user does it** — an installation starts with the venue's default ``lamp_size_bias``
+  (0); once :data:`CALIBRATION_FIXES` of our fixes from ≥ 2 LEDs have noted their measured apparent /
+  lampshade size ratio, the venue states their median − 1 for the rest of the installation's frames (the
+  README's onboarding step; halo lamps image ~20 % larger than their shade);
 * **IMU** — heading σ 2.5°, tilt σ 0.5°; one frame in five has no IMU at all (then three lamps can fit
   two poses: the pipeline must answer "ambiguous", not a confident twin).
 
@@ -74,6 +78,8 @@ LAMP_SIZE_BIAS = 0.03
 LAMP_SIZE_SPREAD = 0.01
 #: frames per drawn installation (map errors, lamp type, size bias)
 VENUE_BATCH = 10
+#: ≥ 2-LED fixes whose size-ratio notes calibrate an installation's lamp_size_bias
+CALIBRATION_FIXES = 3
 #: fraction of frames sent without any IMU reading
 NO_IMU_FRACTION = 0.2
 HEADING_SIGMA_DEG = 2.5
@@ -253,7 +259,8 @@ def _fix_records(drawn: DrawnFrame, venue: VenueSnapshot) -> dict[str, Any]:
             continue
         fix = locate_from_frame(drawn.image, spec, venue, drawn.imu, decoder=decoder, solver=solver)  # type: ignore[arg-type]
         used = sum(led.used for led in fix.leds)
-        entry: dict[str, Any] = {"used": used, "reason": fix.no_fix_reason}
+        entry: dict[str, Any] = {"used": used, "reason": fix.no_fix_reason, "size_ratio": _size_ratio(fix.notes),
+                                 "calibrated": venue.lamp_size_bias != 0.0}  # fmt: skip
         if fix.position_m is not None:
             error = np.asarray(fix.position_m) - drawn.position_m
             entry.update(
@@ -264,6 +271,14 @@ def _fix_records(drawn: DrawnFrame, venue: VenueSnapshot) -> dict[str, Any]:
     return out
 
 
+def _size_ratio(notes: tuple[str, ...]) -> float | None:
+    """The apparent / lampshade size ratio a ≥ 2-LED fix noted (app.algorithms.camera.pipeline), or None."""
+    for note in notes:
+        if note.startswith("apparent lamp size"):
+            return float(note.split("= ", 1)[1].split()[0])
+    return None
+
+
 def bench_realistic(config: RealisticConfig, rng: np.random.Generator) -> dict[str, Any]:
     """Decode and positioning on realistic frames of every scene (module docstring)."""
     sections = []
@@ -272,12 +287,22 @@ def bench_realistic(config: RealisticConfig, rng: np.random.Generator) -> dict[s
         lamps: list[dict[str, Any]] = []
         fixes: list[dict[str, Any]] = []
         installation = draw_installation(scene, rng)
+        ratios: list[float] = []
         for index in range(config.frames_per_scene):
             if index and index % VENUE_BATCH == 0:
                 installation = draw_installation(scene, rng)
+                ratios = []
             drawn = draw_frame(scene, installation, rng)
             lamps.extend(_lamp_records(drawn, installation.venue))
             fixes.append(_fix_records(drawn, installation.venue))
+            ratio = fixes[-1][PIPELINES[0][0]].get("size_ratio")
+            if ratio is not None and installation.venue.lamp_size_bias == 0.0:
+                ratios.append(ratio)
+                if len(ratios) >= CALIBRATION_FIXES:  # the venue states the size bias its fixes measured
+                    venue = dataclasses.replace(
+                        installation.venue, lamp_size_bias=float(np.median(ratios)) - 1.0
+                    )
+                    installation = dataclasses.replace(installation, venue=venue)
         sections.append({"scene": scene_name, "decode": _decode_summary(lamps), "fixes": _fix_summary(fixes),
                          "frames": config.frames_per_scene})  # fmt: skip
     return {"scenes": sections, "timing": bench_realistic_timing(config, rng)}
@@ -312,6 +337,7 @@ def _fix_summary(fixes: list[dict[str, Any]]) -> list[dict[str, Any]]:
     labels = [label for label, _, _ in PIPELINES if any(label in f for f in fixes)]
     groups: list[tuple[str, Callable[[dict[str, Any], dict[str, Any]], bool]]] = [
         ("1 LED used", lambda f, e: e["used"] == 1),
+        ("1 LED, venue's lamp size calibrated", lambda f, e: e["used"] == 1 and e["calibrated"]),
         ("≥ 2 LEDs used", lambda f, e: e["used"] >= 2),
         ("no IMU", lambda f, e: not f["imu"]),
         ("all frames with a lamp in view", lambda f, e: f["visible"] > 0),
