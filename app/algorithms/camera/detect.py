@@ -162,7 +162,7 @@ def _levels(
     if threshold is not None:
         return _Levels(float(threshold), float(threshold))
     otsu, _ = cv2.threshold(small, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-    step_v, step_u = max(1, grey.shape[0] // 128), max(1, grey.shape[1] // 128)
+    step_v, step_u = max(1, grey.shape[0] // 64), max(1, grey.shape[1] // 64)
     sample = grey[::step_v, ::step_u].astype(np.float64)
     background = float(np.median(sample))
     # robust σ of the background: 1.4826 × the median absolute deviation (Gaussian-consistent); the
