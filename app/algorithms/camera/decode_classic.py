@@ -16,6 +16,14 @@ Implementation choices (the paper gives no numbers for [12]'s thresholds):
   — with the default 0.5 these are fixed width thresholds at 1.5 u, 2.5 u, 3.5 u, 5.5 u, 6.5 u — and
   anything else fails the decode;
 * the slots after the header are read until 22 slots (one period) are complete; fewer → failure.
+
+Realism (phone tone curve, peaked diffuser lamps): Paper A gives [12] a hand-set grey threshold and
+hard width thresholds and blames exactly them for its failures under changing light (§3.2 (1), §6.2),
+so none of the FWR decoder's adaptive treatment (linear light, envelope-following threshold, sub-row
+edges) is given to this baseline. On sRGB frames the fixed grey level 128 is only ≈ 22 % of full scale
+in linear light, the dark stripes shrink far below a unit and the hard thresholds reject them: the
+baseline reads almost nothing there, which is the paper's point (measured in
+tests/algorithms/camera/test_decode_classic.py).
 """
 
 from __future__ import annotations

@@ -6,6 +6,7 @@ import numpy as np
 
 from app.algorithms.beacons import manchester
 from app.algorithms.camera.decode_classic import decode_classic
+from app.algorithms.camera.decode_fwr import decode_fwr
 from app.simulation.camera import SimOptions
 from tests.helpers.camera_frames import frames, ids, rate, striped_blob
 
@@ -28,8 +29,22 @@ def test_period_cut_by_edge_fails() -> None:
 def test_round_trip_ideal_frames() -> None:
     truth = ids(12, 81)
     got = list(frames("manchester", truth, seed=81, options=SimOptions.ideal()))
-    r = rate([decode_classic(b).value == v for v, b in got])
+    r = rate([b is not None and decode_classic(b).value == v for v, b in got])
     print(f"classic decode rate, ideal frames: {r:.2f}")
     # measured ~0.8 on ideal frames; the header/5 unit shifts with the 100 µs exposure's ISI
     assert r >= 0.6
     assert np.isfinite(r)
+
+
+def test_hard_threshold_fails_on_tone_curved_frames() -> None:
+    # Paper A §6.2: [12]'s hard thresholds "cannot change with the light environment". On sRGB phone
+    # frames the fixed grey level 128 is only 22 % of full scale in linear light, so the dark stripes
+    # shrink to a fraction of a unit and the hard width thresholds reject them. Measured 0/500 on the
+    # full sweep (and 0/12 here) while the FWR decoder reads ≥ 11 of these 12 frames (measured 12/12).
+    truth = ids(12, 83)
+    got = list(frames("manchester", truth, seed=83, options=SimOptions(tone_curve="srgb")))
+    r_cls = rate([b is not None and decode_classic(b).value == v for v, b in got])
+    r_fwr = rate([b is not None and decode_fwr(b).value == v for v, b in got])
+    print(f"sRGB frames: classic {r_cls:.2f}, fwr {r_fwr:.2f}")
+    assert r_cls <= 1 / 12
+    assert r_fwr >= 11 / 12
