@@ -87,6 +87,8 @@ class RequestContextMiddleware:
 
 #: endpoints that take image uploads (multipart) and so get ``max_upload_bytes`` instead of ``max_body_bytes``
 UPLOAD_PATH_SUFFIXES = ("/fixes/camera",)
+#: the camera-profile calibration upload (a plain "/calibrate" suffix would also catch ``/leds/calibrate``)
+UPLOAD_PATH_PATTERN = re.compile(r"^/v1/camera-profiles/\d+/calibrate$")
 
 
 class BodySizeLimitMiddleware:
@@ -105,7 +107,8 @@ class BodySizeLimitMiddleware:
             await self.app(scope, receive, send)
             return
         content_type = (_header(scope, b"content-type") or "").lower()
-        uploads_frames = str(scope.get("path", "")).endswith(UPLOAD_PATH_SUFFIXES)
+        path = str(scope.get("path", ""))
+        uploads_frames = path.endswith(UPLOAD_PATH_SUFFIXES) or UPLOAD_PATH_PATTERN.match(path) is not None
         limit = (
             self.max_upload_bytes
             if uploads_frames and content_type.startswith("multipart/")

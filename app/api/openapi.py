@@ -79,6 +79,7 @@ OPERATION_IDS: dict[str, str] = {
     "get_rig": "getStereoRig",
     "update_rig": "updateStereoRig",
     "delete_rig": "deleteStereoRig",
+    "calibrate_profile": "calibrateCameraProfile",
     # fixes
     "camera_fix": "createCameraFix",
     "pd_fix": "createPdFix",
@@ -121,6 +122,14 @@ SERVICE_ERRORS: dict[str, dict[int, str]] = {
     "deleteCameraProfile": {409: "A stereo rig uses the camera profile"},
     "createStereoRig": {409: _DUPLICATE_NAME.format(what="stereo rig")},
     "updateStereoRig": {409: _DUPLICATE_NAME.format(what="stereo rig")},
+    "calibrateCameraProfile": {
+        404: "No such camera profile",
+        409: "The profile's image size or readout changed while the photos were processed",
+        412: "If-Match names none of the profile's current ETags; nothing was written",
+        413: "Body over VLP_MAX_UPLOAD_BYTES, too many parts, or an image over VLP_MAX_IMAGE_PIXELS",
+        422: "Invalid input: a field (listed in `errors`), images of different sizes, a part that does not "
+        "decode, no usable frame (`frames` lists each one's reason) or too few chessboard views (`chessboards`)",
+    },
     "createCameraFix": {
         404: "No such venue or camera profile",
         413: "Body over VLP_MAX_UPLOAD_BYTES, or an image over VLP_MAX_IMAGE_PIXELS",

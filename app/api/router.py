@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from app.api.routes import cameras, controllers, fixes, leds, navigation, venues
+from app.api.routes import camera_calibration, cameras, controllers, fixes, leds, navigation, venues
 
 
 def build_api_router() -> APIRouter:
@@ -18,6 +18,7 @@ def build_api_router() -> APIRouter:
     api.include_router(controllers.router)
     api.include_router(cameras.profiles)
     api.include_router(cameras.rigs)
+    api.include_router(camera_calibration.router)
     api.include_router(fixes.router)
     api.include_router(navigation.router)
     return api

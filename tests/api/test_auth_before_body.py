@@ -254,6 +254,7 @@ EXPECTED_ROLE: dict[tuple[str, str], str] = {
     ("PATCH", "/v1/stereo-rigs/{rig_id}"): "admin",
     ("DELETE", "/v1/stereo-rigs/{rig_id}"): "admin",
     ("POST", "/v1/venues/{venue_id}/fixes/camera"): "device",
+    ("POST", "/v1/camera-profiles/{profile_id}/calibrate"): "admin",
     ("POST", "/v1/venues/{venue_id}/fixes/pd"): "device",
     ("GET", "/v1/venues/{venue_id}/paths"): "viewer",
     ("PUT", "/v1/venues/{venue_id}/paths"): "admin",
