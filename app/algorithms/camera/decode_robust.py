@@ -26,13 +26,16 @@ Decoding (Manchester schemes):
    (by more than ``min_margin``), the lamp is sending something else — an id outside the venue, or a
    mis-read (for ``manchester_ext`` the CRC-4 tells which) — and the reading is rejected.
 
-Tone scheme: the stripe period in rows is 1 / (f · t_row) (docs/physics.md §1.1), so the frequency
-is the peak of the profile's periodogram (Hann window, fine frequency grid, parabolic refinement),
-converted to Hz with ``row_time_s``. The nearest codebook tone within ``tone_tolerance`` (relative) is
-taken; none within it → rejected as an unknown tone; two within it → ambiguous.
+Tone scheme: :func:`app.algorithms.camera.decode_tone.decode_tone` — a parametric fit of the box-filtered
+square wave under a smooth per-row response (envelope, saturation and tone curve; docs/physics.md §1.1,
+§1.3) over the lamp's untrimmed profile (optical blur darkens the rim but does not smear the stripes),
+with the period count taken over the mask's full row extent. It reports the measured ``frequency_hz`` and
+its ``frequency_sigma_hz`` and takes the nearest codebook tone within ``tone_tolerance`` only when the
+frequency is ≥ 3σ (Student-t) on that tone's side of the midpoint to its neighbour; otherwise it rejects.
 
 Confidence ∈ [0, 1]: score · min(1, margin / (2 · min_margin)) for the Manchester schemes (the
-correlation times how clearly it wins); for tones the correlation times 1 − |Δf| / tolerance.
+correlation times how clearly it wins); for tones decode_tone's score (√ adjusted R² of the stripe model
+over a smooth envelope) times 1 − |Δf| / tolerance.
 
 Implementation (speed; the decisions are those of the direct computation):
 
@@ -52,8 +55,6 @@ Implementation (speed; the decisions are those of the direct computation):
   the zero-exposure case and the tone templates;
 * bit-flip check: flipping bit i swaps its Manchester pair, which changes every window mean by
   ±(Λ_i(r1) − Λ_i(r0)) / T_exp with Λ_i a tent over the pair's two slots — all flips scored at once;
-* the tone periodogram on its grid f_i = f_lo + i·Δf, Δf = 1 / (8 · span), is an FFT of length
-  8 · (rows spanned) of the demodulated profile;
 * a template whose variance is below 1e-12 per row (numerically flat; the sums above carry round-off
   of ~1e-14 per row) correlates with nothing (−1).
 """
@@ -68,9 +69,11 @@ from typing import cast
 
 import numpy as np
 import scipy.fft
+import scipy.ndimage
 from numpy.typing import NDArray
 
-from app.algorithms.beacons import manchester, tone
+from app.algorithms.beacons import manchester
+from app.algorithms.camera.decode_tone import decode_tone
 from app.algorithms.camera.results import BeaconReading, LedBlob
 from app.algorithms.camera.stripes import mask_mean_profile
 
@@ -492,11 +495,13 @@ def decode_robust(
     id_bits : int
         Id length of the ``manchester_ext`` format.
     min_score : float
-        Smallest accepted Pearson correlation of the best entry.
+        Smallest accepted Pearson correlation of the best entry (Manchester); for tones the smallest
+        accepted decode_tone score.
     min_margin : float
         Smallest accepted lead of the best entry's correlation over the runner-up.
     tone_tolerance : float
         Largest accepted relative distance between the measured and the codebook frequency.
+        Tone readings carry ``frequency_hz`` and ``frequency_sigma_hz`` whenever a fit was made.
     trim_rows : int
         Rows dropped at the top and bottom of the profile (the blurred rim), ≥ 0.
 
@@ -519,6 +524,7 @@ def decode_robust(
     slot_time_s = float(slot_time_s)
     exposure_s = None if exposure_s is None else float(exposure_s)
     profile, rows_i = mask_mean_profile(blob)
+    full_profile, full_rows = profile, rows_i
     default_scheme = entries[0][0]
     if profile.size > 2 * trim_rows + MIN_ROWS:
         profile = profile[trim_rows : profile.size - trim_rows]
@@ -536,18 +542,102 @@ def decode_robust(
     tones = [v for s, v in entries if s == "tone"]
     if man:
         readings.append(
-            _decode_manchester(
-                man, rows, pc, pn, row_time_s, slot_time_s, exposure_s, id_bits, min_score, min_margin
+            _decode_manchester_enveloped(
+                man,
+                rows,
+                profile,
+                pc,
+                pn,
+                row_time_s,
+                slot_time_s,
+                exposure_s,
+                id_bits,
+                min_score,
+                min_margin,
             )
         )
     if tones:
+        # tones: the untrimmed profile (optical blur darkens the rim but does not smear the stripes, and the
+        # envelope model of decode_tone absorbs the darkening) over the lamp's full row extent
+        lamp_rows = np.flatnonzero(np.asarray(blob.mask, dtype=bool).any(axis=1))
         readings.append(
-            _decode_tone(tones, rows, profile, pc, pn, row_time_s, exposure_s, tone_tolerance, min_score)
+            decode_tone(
+                full_profile,
+                full_rows,
+                row_time_s=row_time_s,
+                exposure_s=exposure_s,
+                tones_hz=tones,
+                tolerance=tone_tolerance,
+                min_score=min_score,
+                span_rows=float(lamp_rows[-1] - lamp_rows[0] + 1),
+            )
         )
     decoded = [r for r in readings if r.value is not None]
     if decoded:
         return max(decoded, key=lambda r: r.confidence)
     return max(readings, key=lambda r: r.confidence)
+
+
+#: the display gamma phones encode frames with (sRGB is a 2.4-power curve with a linear toe, ≈ 2.2 overall)
+SRGB_GAMMA = 2.2
+
+
+def _envelope_normalised(profile: FloatArray, window_rows: int) -> FloatArray:
+    """The row profile with its brightness envelope divided out: (p − L) / (U − L), shape as ``profile``.
+
+    Behind a diffuser a lamp's stripes fall from saturation at the centre to a few per cent at the rim
+    (and a phone's tone curve bends them further), so the on-level of the stripes is not constant over the
+    lamp, which a constant-amplitude template cannot fit. U and L are the running maximum and minimum
+    over ``window_rows`` (long enough to hold an on- and an off-run of the beacon everywhere), smoothed by a
+    running mean of the same length; the result spans ~[0, 1] wherever the stripes do.
+    """
+    upper = scipy.ndimage.maximum_filter1d(profile, window_rows, mode="nearest")
+    lower = scipy.ndimage.minimum_filter1d(profile, window_rows, mode="nearest")
+    upper = scipy.ndimage.uniform_filter1d(upper, window_rows, mode="nearest")
+    lower = scipy.ndimage.uniform_filter1d(lower, window_rows, mode="nearest")
+    span = np.maximum(upper - lower, 1e-6 * max(1.0, float(np.abs(profile).max())))
+    return cast(FloatArray, (profile - lower) / span)
+
+
+def _decode_manchester_enveloped(
+    entries: list[tuple[str, int]],
+    rows: FloatArray,
+    profile: FloatArray,
+    pc: FloatArray,
+    pn: float,
+    row_time_s: float,
+    slot_time_s: float,
+    exposure_s: float | None,
+    id_bits: int,
+    min_score: float,
+    min_margin: float,
+) -> BeaconReading:
+    """:func:`_decode_manchester` on the raw profile and on its envelope-normalised version; the better.
+
+    The envelope window is half the longest slot period of the codebook (Paper A's 22-slot period: 11
+    slots, more than its 5-slot header plus the longest off-run), in rows. A lamp without an envelope (a
+    flat lamp) decodes the same either way; a peaked lamp's stripes only fit after normalisation.
+    """
+    raw = _decode_manchester(entries, rows, pc, pn, row_time_s, slot_time_s, exposure_s, id_bits, min_score,
+                             min_margin)  # fmt: skip
+    longest_slots = max(_slots_for(sc, v, id_bits).size for sc, v in entries)
+    window = max(5, math.ceil(0.5 * longest_slots * slot_time_s / row_time_s))
+    if profile.size < 2 * window:
+        return raw
+    best = raw
+    for linear in (False, True):
+        # a phone's frames are gamma-encoded (sRGB ≈ γ 2.2, docs/physics.md §1.6): back to linear light first
+        source = 255.0 * np.clip(profile / 255.0, 0.0, 1.0) ** SRGB_GAMMA if linear else profile
+        flat = _envelope_normalised(source, window)
+        fc = flat - flat.mean()
+        fn = float(np.linalg.norm(fc))
+        if fn <= 0:
+            continue
+        trial = _decode_manchester(entries, rows, fc, fn, row_time_s, slot_time_s, exposure_s, id_bits, min_score,
+                                   min_margin)  # fmt: skip
+        if trial.value is not None and (best.value is None or trial.confidence > best.confidence):
+            best = trial
+    return best
 
 
 def _decode_manchester(
@@ -747,84 +837,3 @@ def _bit_flip_ascent_instant(
         bits[i] ^= 1
         score = float(trial_scores[i])
     return bits, score
-
-
-def _decode_tone(
-    freqs: list[int],
-    rows: FloatArray,
-    profile: FloatArray,
-    pc: FloatArray,
-    pn: float,
-    row_time_s: float,
-    exposure_s: float | None,
-    tolerance: float,
-    min_score: float,
-) -> BeaconReading:
-    span_rows = int(rows[-1] - rows[0]) + 1
-    span_s = span_rows * row_time_s
-    f_lo = 0.5 * min(freqs)
-    # the row sampling resolves at most half the row rate (Nyquist)
-    f_hi = min(1.5 * max(freqs), 0.5 / row_time_s)
-    if f_lo >= f_hi:
-        return BeaconReading("tone", None, 0.0, "codebook tones are above the row-rate Nyquist limit")
-    # periodogram on a fine grid: P(f) = |Σ w_k (y_k − ȳ) e^{−2πi f t_k}|², t_k = k · t_row
-    t = rows * row_time_s
-    w = np.hanning(rows.size + 2)[1:-1]
-    y = pc * w
-    df = 1.0 / (8.0 * span_s)
-    grid = np.arange(f_lo, f_hi + df, df)
-    # f_i = f_lo + i·Δf and Δf·t_k = k / (8·span_rows): P(f_i) = |DFT_{8·span_rows}(y_k e^{−2πi f_lo t_k})[i]|²
-    n_dft = 8 * span_rows
-    z = np.zeros(n_dft, dtype=np.complex128)
-    z[rows.astype(np.intp)] = y * np.exp(-2j * np.pi * f_lo * t)
-    spec = np.abs(scipy.fft.fft(z)[: grid.size]) ** 2
-    k = int(np.argmax(spec))
-    f_est = float(grid[k])
-    if 0 < k < grid.size - 1:
-        a, b, c = spec[k - 1], spec[k], spec[k + 1]
-        denom = a - 2 * b + c
-        if denom < 0:
-            # parabolic peak interpolation: offset = (a − c) / (2 (a − 2b + c)) bins
-            f_est += 0.5 * (a - c) / denom * df
-    if span_s * f_est < 1.5:
-        return BeaconReading(
-            "tone", None, 0.0, f"fewer than 1.5 stripe periods in the blob ({span_s * f_est:.1f})"
-        )
-    order = sorted(freqs, key=lambda f: abs(f - f_est))
-    nearest = order[0]
-    tol_hz = tolerance * nearest
-    if abs(nearest - f_est) > tol_hz:
-        return BeaconReading(
-            "tone",
-            None,
-            0.0,
-            f"stripe frequency {f_est:.0f} Hz matches no codebook tone within {tolerance:.0%}",
-        )
-    if len(order) > 1 and abs(order[1] - f_est) <= tolerance * order[1]:
-        return BeaconReading(
-            "tone",
-            None,
-            0.0,
-            f"stripe frequency {f_est:.0f} Hz is within tolerance of {nearest} and {order[1]} Hz",
-        )
-    # correlation with the expected square-wave profile at that tone, over all phases
-    slots = tone.tone_slots()
-    slot_time = tone.tone_slot_time_s(nearest, 2)
-    period = slots.size * slot_time
-    # unknown exposure: the best of an instantaneous sample and a few box widths (fractions of the period)
-    exps = np.array(
-        [exposure_s] if exposure_s is not None else [0.0, 0.1 * period, 0.25 * period, 0.4 * period]
-    )
-    phases = np.linspace(0.0, period, 32, endpoint=False)
-    t0 = (phases[:, None] + rows * row_time_s)[None, None]  # (1, 1, 32, n)
-    levels = _mean_levels(slots[None, :], slot_time, t0, t0 + exps[None, :, None, None])
-    score = float(_pearson_rows(levels, pc, pn).max())
-    if score < min_score:
-        return BeaconReading(
-            "tone",
-            None,
-            max(0.0, score) * 0.5,
-            f"stripes at {f_est:.0f} Hz are not a clean square wave (correlation {score:.2f})",
-        )
-    conf = float(np.clip(score, 0.0, 1.0) * (1.0 - abs(nearest - f_est) / tol_hz))
-    return BeaconReading("tone", int(nearest), conf)

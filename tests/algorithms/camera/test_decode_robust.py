@@ -272,3 +272,16 @@ def test_rows_with_a_gap_and_repeated_calls_decode_the_same() -> None:
         first = robust(gappy, exposure_s=100e-6)
         assert first.value == value
         assert robust(gappy, exposure_s=100e-6) == first
+
+
+def test_tone_readings_carry_an_honest_frequency() -> None:
+    # the tone path reports the measured stripe frequency and its 1-σ (BeaconReading.frequency_hz /
+    # frequency_sigma_hz) on success; flat simulated lamps, 100 µs exposure given
+    book = [("tone", f) for f in (2000, 2500, 3000, 3500, 4000)]
+    vals = [2000, 3500, 4000, 2500]
+    for v, b in frames("tone", vals, seed=53, options=SimOptions()):
+        r = robust(b, codebook=book, exposure_s=100e-6)
+        assert r.value == v
+        assert r.frequency_hz is not None and r.frequency_sigma_hz is not None
+        # 4 σ: the σ is a 1-σ of a near-Gaussian estimate; 4 keeps a one-in-15 000 false alarm per lamp
+        assert 0.0 < r.frequency_sigma_hz and abs(r.frequency_hz - v) <= 4.0 * r.frequency_sigma_hz
