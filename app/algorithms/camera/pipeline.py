@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 from app.algorithms import geometry
 from app.algorithms.beacons.waveform import waveform_for_beacon
 from app.algorithms.camera.decode_classic import decode_classic
+from app.algorithms.camera.decode_fft import decode_fft
 from app.algorithms.camera.decode_fwr import decode_fwr
 from app.algorithms.camera.decode_robust import decode_robust
 from app.algorithms.camera.detect import detect_lamps
@@ -377,8 +378,6 @@ def decode_blob(
     if decoder == "robust":
         return decode_robust(blob, row_time_s=row_time_s, codebook=codebook, exposure_s=exposure_s)
     if decoder == "fft":
-        from app.algorithms.camera.decode_fft import decode_fft  # TEMP: until the module lands
-
         return decode_fft(blob, row_time_s=row_time_s, codebook=codebook, exposure_s=exposure_s)
     if decoder == "fwr":
         return decode_fwr(blob)

@@ -79,7 +79,10 @@ class CameraFixRequest(InputModel):
         "plain", description="LED centre: region centroid, or Paper B's circularity-weighted centre."
     )
     pixel_sigma_px: float | None = Field(
-        None, gt=0, le=100, description="1-σ of a lamp centre per image axis (px; pose solver only, default 1)."
+        None,
+        gt=0,
+        le=100,
+        description="1-σ of a lamp centre per image axis (px; pose solver only, default 1).",
     )
     rotation_deg: Literal[0, 90, 180, 270] | None = Field(
         None,

@@ -89,7 +89,8 @@ class FixRead(BaseModel):
     leds: list[ObservedLed] = Field(default_factory=list)
     no_fix_reason: str | None = None
     notes: list[str] = Field(
-        default_factory=list, description="Remarks on how the fix was made (a prior dropped, a fallback taken)."
+        default_factory=list,
+        description="Remarks on how the fix was made (a prior dropped, a fallback taken).",
     )
     candidates: list[Position] = Field(
         default_factory=list,
@@ -130,7 +131,9 @@ class FixRead(BaseModel):
             leds=[_observed_led(led) for led in fix.leds],
             no_fix_reason=fix.no_fix_reason,
             notes=list(fix.notes),
-            candidates=[Position(x_m=float(c[0]), y_m=float(c[1]), z_m=float(c[2])) for c in fix.candidates_m],
+            candidates=[
+                Position(x_m=float(c[0]), y_m=float(c[1]), z_m=float(c[2])) for c in fix.candidates_m
+            ],
             timings_ms={k: round(v, 3) for k, v in fix.timings_ms.items()},
             timestamp=fix.timestamp,
         )

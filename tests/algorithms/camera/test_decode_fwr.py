@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from app.algorithms import geometry
 from app.algorithms.beacons import manchester
 from app.algorithms.beacons.waveform import paper_a_waveform
 from app.algorithms.camera.decode_fwr import (
@@ -23,7 +24,6 @@ from app.algorithms.camera.decode_fwr import (
 from app.algorithms.camera.detect import detect_leds
 from app.algorithms.camera.results import LedBlob
 from app.algorithms.camera.stripes import cyclic_runs_from_slots
-from app.bench.camera import front_camera_rotation
 from app.simulation.camera import SimOptions, paper_a_front_camera, simulate_frame
 from app.simulation.scenes import paper_a_room, scene_leds
 from tests.helpers.camera_frames import frames, ids, rate, striped_blob
@@ -218,7 +218,12 @@ def _bench_blobs(
         offset = rng.uniform(-0.25, 0.25, size=2) * distance_m
         position = np.array([*(target.position_world_m[:2] + offset), scene.size_z_m - distance_m])
         tilt, tilt_dir = rng.uniform(0.0, 5.0), rng.uniform(0.0, 2 * math.pi)
-        R = front_camera_rotation(rng.uniform(0, 360), tilt * math.cos(tilt_dir), tilt * math.sin(tilt_dir))
+        R = (
+            geometry.R_world_device_from_attitude(
+                rng.uniform(0, 360), tilt * math.cos(tilt_dir), tilt * math.sin(tilt_dir)
+            )
+            @ geometry.R_DEVICE_FRONT_CAMERA
+        )  # the phone's front camera looking up (as the benchmark does)
         speed, direction = rng.uniform(0.2, 0.8), rng.uniform(0, 2 * math.pi)
         options = SimOptions(
             camera_velocity_world_m_s=(speed * math.cos(direction), speed * math.sin(direction), 0.0),
