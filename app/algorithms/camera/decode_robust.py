@@ -612,7 +612,8 @@ def _decode_manchester_enveloped(
     min_score: float,
     min_margin: float,
 ) -> BeaconReading:
-    """:func:`_decode_manchester` on the raw profile and on its envelope-normalised version; the better.
+    """:func:`_decode_manchester` on the raw profile, then — only when that reads nothing — on its
+    envelope-normalised version (as recorded and in linear light); the most confident reading.
 
     The envelope window is half the longest slot period of the codebook (Paper A's 22-slot period: 11
     slots, more than its 5-slot header plus the longest off-run), in rows. A lamp without an envelope (a
@@ -620,6 +621,8 @@ def _decode_manchester_enveloped(
     """
     raw = _decode_manchester(entries, rows, pc, pn, row_time_s, slot_time_s, exposure_s, id_bits, min_score,
                              min_margin)  # fmt: skip
+    if raw.value is not None:
+        return raw  # a lamp without an envelope (a flat lamp) needs no second look
     longest_slots = max(_slots_for(sc, v, id_bits).size for sc, v in entries)
     window = max(5, math.ceil(0.5 * longest_slots * slot_time_s / row_time_s))
     if profile.size < 2 * window:
