@@ -67,7 +67,7 @@ class VenueSnapshot:
     #: 1-σ error of a surveyed LED position, metres
     map_sigma_m: float = 0.01
     #: relative 1-σ of a lamp's apparent size as a range cue
-    lamp_size_sigma_rel: float = 0.05
+    lamp_size_sigma_rel: float = 0.1
     #: how much larger (fraction) the lamps image than their lampshade diameter
     lamp_size_bias: float = 0.0
 

@@ -15,8 +15,8 @@ a real venue adds:
   map's diameter by a common factor U(1 − :data:`LAMP_SIZE_BIAS`, 1 + :data:`LAMP_SIZE_BIAS`) and a
   per-lamp N(0, 1 %); the installation's lamp type (flat, diffuser, halo) is drawn once for all its lamps;
 * **calibration as a user does it** — an installation starts with the venue's default ``lamp_size_bias``
-  (0); once :data:`CALIBRATION_FIXES` of our fixes from ≥ 2 LEDs have noted their measured apparent /
-  lampshade size ratio, the venue states their median − 1 for the rest of the installation's frames (the
+  (0, σ 10 %); once :data:`CALIBRATION_FIXES` of our fixes from ≥ 2 LEDs have noted their measured apparent /
+  lampshade size ratio, the venue states their median − 1 (σ 5 %) for the rest of the installation's frames (the
   README's onboarding step; halo lamps image ~20 % larger than their shade);
 * **IMU** — heading σ 2.5°, tilt σ 0.5°; one frame in five has no IMU at all (then three lamps can fit
   two poses: the pipeline must answer "ambiguous", not a confident twin).
@@ -80,6 +80,8 @@ LAMP_SIZE_SPREAD = 0.01
 VENUE_BATCH = 10
 #: ≥ 2-LED fixes whose size-ratio notes calibrate an installation's lamp_size_bias
 CALIBRATION_FIXES = 3
+#: the lamp-size σ a calibrated installation states (the per-lamp-type spread about its own bias)
+CALIBRATED_SIZE_SIGMA = 0.05
 #: fraction of frames sent without any IMU reading
 NO_IMU_FRACTION = 0.2
 HEADING_SIGMA_DEG = 2.5
@@ -300,7 +302,9 @@ def bench_realistic(config: RealisticConfig, rng: np.random.Generator) -> dict[s
                 ratios.append(ratio)
                 if len(ratios) >= CALIBRATION_FIXES:  # the venue states the size bias its fixes measured
                     venue = dataclasses.replace(
-                        installation.venue, lamp_size_bias=float(np.median(ratios)) - 1.0
+                        installation.venue,
+                        lamp_size_bias=float(np.median(ratios)) - 1.0,
+                        lamp_size_sigma_rel=CALIBRATED_SIZE_SIGMA,
                     )
                     installation = dataclasses.replace(installation, venue=venue)
         sections.append({"scene": scene_name, "decode": _decode_summary(lamps), "fixes": _fix_summary(fixes),

@@ -49,7 +49,7 @@ class Venue(TimestampMixin, Base):
     #: 1-σ error of a surveyed LED position (m); widens the camera solver's per-LED tolerance
     map_sigma_m: Mapped[float] = mapped_column(Float, default=0.01, server_default="0.01")
     #: relative 1-σ of a lamp's apparent size as a range cue (exposure, threshold, diffuser)
-    lamp_size_sigma_rel: Mapped[float] = mapped_column(Float, default=0.05, server_default="0.05")
+    lamp_size_sigma_rel: Mapped[float] = mapped_column(Float, default=0.1, server_default="0.1")
     #: how much larger (fraction) the lamps image than their lampshade (a halo, a diffuser's glow)
     lamp_size_bias: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
     map_version: Mapped[int] = mapped_column(Integer, default=1)

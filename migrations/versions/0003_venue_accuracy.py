@@ -2,8 +2,8 @@
 
 ``map_sigma_m`` is the 1-σ error of a surveyed LED position (metres, default 1 cm): the camera solver
 widens each LED's pixel tolerance by it and scales its outlier gate with it. ``lamp_size_sigma_rel`` is
-the relative 1-σ of a lamp's apparent size as a range cue (default 5 %: exposure, threshold and diffuser
-change the apparent size of a lampshade by a few per cent). ``lamp_size_bias`` is how much larger (as a
+the relative 1-σ of a lamp's apparent size as a range cue (default 10 %: flat, diffuser and halo lamps image
+from ~5 % smaller to ~20 % larger than their lampshade; a venue that states its bias can lower it to ~5 %). ``lamp_size_bias`` is how much larger (as a
 fraction) a venue's lamps image than their lampshade diameter, e.g. +0.2 for lamps with a bright halo.
 
 Revision ID: 0003
@@ -25,7 +25,7 @@ depends_on: str | Sequence[str] | None = None
 def upgrade() -> None:
     with op.batch_alter_table("venue") as batch:
         batch.add_column(sa.Column("map_sigma_m", sa.Float(), nullable=False, server_default="0.01"))
-        batch.add_column(sa.Column("lamp_size_sigma_rel", sa.Float(), nullable=False, server_default="0.05"))
+        batch.add_column(sa.Column("lamp_size_sigma_rel", sa.Float(), nullable=False, server_default="0.1"))
         batch.add_column(sa.Column("lamp_size_bias", sa.Float(), nullable=False, server_default="0"))
 
 

@@ -134,7 +134,7 @@ def test_venue_map_accuracy_is_stored_validated_and_widens_the_uncertainty(
 ) -> None:
     venue_id = room["venue"]["id"]
     venue = client.get(f"/v1/venues/{venue_id}", headers=keys.viewer).json()
-    assert (venue["map_sigma_m"], venue["lamp_size_sigma_rel"], venue["lamp_size_bias"]) == (0.01, 0.05, 0.0)
+    assert (venue["map_sigma_m"], venue["lamp_size_sigma_rel"], venue["lamp_size_bias"]) == (0.01, 0.1, 0.0)
     assert_problem(client.patch(f"/v1/venues/{venue_id}", json={"map_sigma_m": -1}, headers=keys.admin), 422)
     assert_problem(client.patch(f"/v1/venues/{venue_id}", json={"map_sigma_m": 5}, headers=keys.admin), 422)
     image, truth = simulate(27, (1.2, 1.3, 1.1), heading_deg=30.0)

@@ -91,7 +91,7 @@ def test_upgrading_a_0001_database_keeps_its_rows_and_its_foreign_keys(database:
         venue = session.get(Venue, 7)
         assert venue is not None and venue.map_version == 4
         # 0003 gives existing venues the documented accuracy defaults
-        assert (venue.map_sigma_m, venue.lamp_size_sigma_rel, venue.lamp_size_bias) == (0.01, 0.05, 0.0)
+        assert (venue.map_sigma_m, venue.lamp_size_sigma_rel, venue.lamp_size_bias) == (0.01, 0.1, 0.0)
         (led,) = session.scalars(select(Led)).all()
         assert (led.id, led.venue_id, led.label, led.beacon_value) == (11, 7, "LED 1", 5)
         # the foreign key still holds and still cascades

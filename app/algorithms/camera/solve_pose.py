@@ -79,6 +79,7 @@ is not finite.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Sequence
@@ -658,6 +659,8 @@ def _distinct(a: _Fit, b: _Fit) -> bool:
 #: a twin start is refined only when its χ² on the LEDs is within this factor of the acceptance bound
 #: (refinement only lowers χ², and a rigid P3P/IPPE twin 10× beyond the bound does not reach it)
 _TWIN_PRESCREEN = 10.0
+#: relative lamp-size σ with which a twin pose is judged to fit (the size prior's σ when that is larger)
+AMBIGUITY_SIZE_SIGMA = 0.25
 #: starts whose attitude is within this (rad, each angle) of a tried pose and whose centre is within
 #: its 4σ region are the same solution
 _SAME_ATTITUDE_RAD = math.radians(2.0)
@@ -718,8 +721,27 @@ def _fitting_poses(
         fit = _fit(start, data, idx, camera, imu, use_heading, s)
         if not isinstance(fit, str):
             pool.append(fit)
+    # a lamp's size is a weak cue (a halo lamp images ~20 % larger than its shade): without an IMU tilt
+    # it is all that tells geometric twins apart, so there a twin counts as fitting unless its lamps'
+    # sizes are off by far more than that — judged with the size σ widened to AMBIGUITY_SIZE_SIGMA, so a
+    # biased size cannot pick one of two twins with confidence (with a tilt prior the twins, ~40° apart in
+    # tilt, are told apart by the IMU)
+    weak = dataclasses.replace(s, diameter_rel_sigma=max(s.diameter_rel_sigma, AMBIGUITY_SIZE_SIGMA))
+
+    def weak_chi2(f: _Fit) -> float:
+        if imu is not None:
+            return f.chi2
+        r = _residuals(
+            f.sol.x, data, idx, camera, imu, use_heading, weak, _weights(f.sol.x, data, camera, weak)
+        )
+        return float(r @ r)
+
     good = sorted(
-        (f for f in pool if f.chi2 <= chi2_bound(f.dof) and _physical(f.sol.x, data, idx, camera)),
+        (
+            f
+            for f in pool
+            if min(f.chi2, weak_chi2(f)) <= chi2_bound(f.dof) and _physical(f.sol.x, data, idx, camera)
+        ),
         key=lambda f: f.chi2,
     )
     distinct: list[_Fit] = []

@@ -47,9 +47,9 @@ LampSizeSigma = Annotated[
         ge=0.005,
         le=1.0,
         description=(
-            "Relative 1-σ of a lamp's apparent size as a range cue (default 0.05). Exposure, threshold and "
-            "diffuser change a lampshade's apparent size by a few per cent; a single-LED fix's range and its "
-            "uncertainty follow from it."
+            "Relative 1-σ of a lamp's apparent size as a range cue (default 0.1: the spread over flat, "
+            "diffuser and halo lamps of a venue that has not measured its lamps). A venue that states its "
+            "lamp_size_bias can lower it to ~0.05; a single-LED fix's range uncertainty follows from it."
         ),
     ),
 ]
@@ -76,7 +76,7 @@ class VenueCreate(InputModel):
     y_axis_azimuth_deg: Azimuth = 0.0
     default_beacon_scheme: BeaconScheme = "manchester"
     map_sigma_m: MapSigma = 0.01
-    lamp_size_sigma_rel: LampSizeSigma = 0.05
+    lamp_size_sigma_rel: LampSizeSigma = 0.1
     lamp_size_bias: LampSizeBias = 0.0
 
 

@@ -104,6 +104,12 @@ def test_solve_pose_rejects_one_misidentified_led_among_four():
     obs[3] = misidentify(obs[3], 9)  # LED 5's blob decoded as LED 9 (1.4 m away)
     for imu in (noisy_imu(rng, *att), ImuAttitude(None, att[1], att[2]), None):
         est = solve_pose(obs, CAMERA, imu)
+        if imu is None and not est.success:
+            # without an IMU the three consistent LEDs have a P3P twin that only their sizes (a weak cue,
+            # judged at 25 % σ) could rule out: "ambiguous", the truth among the candidates, is honest
+            assert est.reason.startswith("ambiguous"), est.reason
+            assert min(np.linalg.norm(c - t) for c in est.candidates_world_m) < 0.02
+            continue
         assert est.success, est.reason
         assert set(est.rejected) == {9} and "identity" in est.rejected[9]
         assert set(est.used_led_ids) == {1, 2, 4}
