@@ -58,6 +58,9 @@ DECODERS: tuple[Decoder, ...] = ("robust", "fwr", "classic")
 SOLVERS: tuple[Solver, ...] = ("pose", "dual", "dual_legacy", "single")
 DISTANCES_M = (0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0, 2.25, 2.5, 2.65)
 TARGET_LED = 5
+#: the plain simulator's LED map is exact: the venue states a 1 mm map accuracy (its smallest plausible
+#: survey) to the pose solver, as a venue states its own ``map_sigma_m``
+EXACT_MAP = {"map_sigma_m": 0.001}
 HEADING_SIGMA_DEG = 2.5
 TILT_SIGMA_DEG = 0.5
 
@@ -204,7 +207,9 @@ def bench_positioning(config: BenchConfig, rng: np.random.Generator) -> dict[str
             "decoded": len(matched.candidates),
         }
         for solver in SOLVERS:
-            estimate = solve_matched(matched, intrinsics, imu, solver)
+            estimate = solve_matched(
+                matched, intrinsics, imu, solver, EXACT_MAP if solver == "pose" else None
+            )
             if estimate.success and estimate.position_world_m is not None:
                 error = np.asarray(estimate.position_world_m) - position
                 record[solver] = {
@@ -265,6 +270,7 @@ def bench_timing(config: BenchConfig, rng: np.random.Generator) -> dict[str, Any
                     start = time.perf_counter()
                     grey = raw if encoding == "raw" else decode_frame(jpeg, max_pixels=10**9).grey
                     run_on_prepared_frame(grey, intrinsics, camera.row_time_s, camera.exposure_s, map_leds, imu,
+                                          pose_options=EXACT_MAP,
                                           decoder=decoder, solver="pose")  # fmt: skip
                     times.append((time.perf_counter() - start) * 1000.0)
                 rows.append(
