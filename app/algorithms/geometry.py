@@ -105,6 +105,15 @@ def R_world_device_from_attitude(
     return rot_z(-math.radians(heading_deg)) @ rot_x(math.radians(pitch_deg)) @ rot_y(math.radians(roll_deg))
 
 
+def R_world_front_camera(heading_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> FloatArray:
+    """R_world_cam, shape (3, 3), of a phone's front camera for a device attitude (degrees, conventions above).
+
+    The phone lying face up has its front camera looking at the ceiling (Paper A's receiver):
+    R_world_cam = R_world_device · R_device_cam with :data:`R_DEVICE_FRONT_CAMERA`.
+    """
+    return R_world_device_from_attitude(heading_deg, pitch_deg, roll_deg) @ R_DEVICE_FRONT_CAMERA
+
+
 def attitude_from_R_world_device(R_world_device: ArrayLike) -> tuple[float, float, float]:
     """Inverse of :func:`R_world_device_from_attitude`: (heading_deg, pitch_deg, roll_deg).
 

@@ -85,14 +85,6 @@ def intrinsics_of(camera: CameraModel) -> CameraIntrinsics:
     )  # fmt: skip
 
 
-def front_camera_rotation(heading_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
-    """R_world_cam of a phone's front camera for a device attitude (Paper A: phone face up, camera to the ceiling)."""
-    return (
-        geometry.R_world_device_from_attitude(heading_deg, pitch_deg, roll_deg)
-        @ geometry.R_DEVICE_FRONT_CAMERA
-    )
-
-
 def _random_tilt(rng: np.random.Generator, max_tilt_deg: float) -> tuple[float, float]:
     magnitude = rng.uniform(0.0, max_tilt_deg)
     direction = rng.uniform(0.0, 2 * math.pi)
@@ -126,7 +118,7 @@ def bench_decode_rate(config: BenchConfig, rng: np.random.Generator) -> dict[str
                                  scene.size_z_m - distance])  # fmt: skip
             heading = rng.uniform(0, 360)
             pitch, roll = _random_tilt(rng, 5.0)
-            R_world_cam = front_camera_rotation(heading, pitch, roll)
+            R_world_cam = geometry.R_world_front_camera(heading, pitch, roll)
             speed = rng.uniform(0.2, 0.8)
             direction = rng.uniform(0, 2 * math.pi)
             options = SimOptions(
@@ -192,7 +184,7 @@ def bench_positioning(config: BenchConfig, rng: np.random.Generator) -> dict[str
         )
         heading = rng.uniform(0, 360)
         pitch, roll = _random_tilt(rng, 10.0)
-        R_world_cam = front_camera_rotation(heading, pitch, roll)
+        R_world_cam = geometry.R_world_front_camera(heading, pitch, roll)
         frame = simulate_frame(camera, sim_leds, R_world_cam, position, options=SimOptions(), rng=rng)
         if not frame.visible_leds:
             no_led_in_view += 1
@@ -259,7 +251,7 @@ def bench_timing(config: BenchConfig, rng: np.random.Generator) -> dict[str, Any
             )
             heading = rng.uniform(0, 360)
             pitch, roll = _random_tilt(rng, 5.0)
-            R_world_cam = front_camera_rotation(heading, pitch, roll)
+            R_world_cam = geometry.R_world_front_camera(heading, pitch, roll)
             frame = simulate_frame(camera, sim_leds, R_world_cam, position, options=SimOptions(), rng=rng)
             _ok, encoded = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, 90])
             frames.append((frame.image, encoded.tobytes(), _noisy_imu(rng, heading, pitch, roll)))
@@ -338,7 +330,7 @@ def bench_http(config: BenchConfig, rng: np.random.Generator, workdir: Path) -> 
             [rng.uniform(1.0, 2.0), rng.uniform(1.0, 2.0), scene.size_z_m - rng.uniform(1.2, 1.8)]
         )
         heading = rng.uniform(0, 360)
-        R_world_cam = front_camera_rotation(heading, 0.0, 0.0)
+        R_world_cam = geometry.R_world_front_camera(heading, 0.0, 0.0)
         frame = simulate_frame(camera, sim_leds, R_world_cam, position, options=SimOptions(), rng=rng)
         _, jpeg = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, 90])
         compass = geometry.compass_from_venue_heading(heading, scene.y_axis_azimuth_deg)

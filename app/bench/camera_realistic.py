@@ -166,13 +166,6 @@ def camera_spec(camera: CameraModel) -> CameraSpec:
     )  # fmt: skip
 
 
-def _front_camera_rotation(heading_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
-    return (
-        geometry.R_world_device_from_attitude(heading_deg, pitch_deg, roll_deg)
-        @ geometry.R_DEVICE_FRONT_CAMERA
-    )
-
-
 @dataclass(frozen=True)
 class DrawnFrame:
     image: np.ndarray
@@ -195,7 +188,7 @@ def draw_frame(scene: Scene, installation: Installation, rng: np.random.Generato
     heading = rng.uniform(0.0, 360.0)
     tilt, direction = rng.uniform(0.0, 10.0), rng.uniform(0.0, 2 * math.pi)
     pitch, roll = tilt * math.cos(direction), tilt * math.sin(direction)
-    R_world_cam = _front_camera_rotation(heading, pitch, roll)
+    R_world_cam = geometry.R_world_front_camera(heading, pitch, roll)
     frame = simulate_frame(camera, installation.sim_leds, R_world_cam, position, options=options, rng=rng)
     imu = None
     if rng.uniform() >= NO_IMU_FRACTION:
@@ -390,7 +383,7 @@ def bench_realistic_timing(config: RealisticConfig, rng: np.random.Generator) ->
             position = np.array(
                 [rng.uniform(1.0, 2.2), rng.uniform(1.0, 2.0), scene.size_z_m - rng.uniform(1.2, 1.8)]
             )
-            R_world_cam = _front_camera_rotation(rng.uniform(0.0, 360.0), 2.0, -1.0)
+            R_world_cam = geometry.R_world_front_camera(rng.uniform(0.0, 360.0), 2.0, -1.0)
             frame = simulate_frame(
                 camera, installation.sim_leds, R_world_cam, position, options=options, rng=rng
             )

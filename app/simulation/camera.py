@@ -152,6 +152,17 @@ def _focal_from_hfov(width_px: int, hfov_deg: float) -> float:
     return (width_px / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
 
 
+def _centred_camera(
+    width_px: int, height_px: int, hfov_deg: float, row_time_s: float, exposure_s: float, name: str
+) -> CameraModel:
+    """An undistorted camera with square pixels and the principal point at the image centre."""
+    f = _focal_from_hfov(width_px, hfov_deg)
+    K = camera_matrix(f, f, (width_px - 1) / 2.0, (height_px - 1) / 2.0)
+    return CameraModel(
+        width_px, height_px, K, np.zeros(5), row_time_s=row_time_s, exposure_s=exposure_s, name=name
+    )
+
+
 def paper_a_front_camera() -> CameraModel:
     """Paper A's receiver: Google Pixel front camera, full-resolution still, exposure 100 µs.
 
@@ -166,18 +177,7 @@ def paper_a_front_camera() -> CameraModel:
       An 80 µs slot spans 5.3 rows.
     * **Exposure**: 100 µs (Paper A Table 1). No distortion (a calibrated, undistorted model).
     """
-    width, height = 3264, 2448
-    f = _focal_from_hfov(width, 77.0)
-    K = camera_matrix(f, f, (width - 1) / 2.0, (height - 1) / 2.0)
-    return CameraModel(
-        width,
-        height,
-        K,
-        np.zeros(5),
-        row_time_s=15e-6,
-        exposure_s=100e-6,
-        name="Paper A Pixel front camera (sensor orientation)",
-    )
+    return _centred_camera(3264, 2448, 77.0, 15e-6, 100e-6, "Paper A Pixel front camera (sensor orientation)")
 
 
 def hd_camera() -> CameraModel:
@@ -186,12 +186,7 @@ def hd_camera() -> CameraModel:
     Focal length and row time are docs/physics.md §7's defaults (§1.2: 24–30 µs measured for
     1080p30 phones); exposure 100 µs as in Paper A. No distortion.
     """
-    width, height = 1920, 1080
-    f = _focal_from_hfov(width, 65.0)
-    K = camera_matrix(f, f, (width - 1) / 2.0, (height - 1) / 2.0)
-    return CameraModel(
-        width, height, K, np.zeros(5), row_time_s=25e-6, exposure_s=100e-6, name="1080p30 phone camera"
-    )
+    return _centred_camera(1920, 1080, 65.0, 25e-6, 100e-6, "1080p30 phone camera")
 
 
 def phone_main_camera_41mp() -> CameraModel:
@@ -206,18 +201,7 @@ def phone_main_camera_41mp() -> CameraModel:
       more slowly *per frame* (here 37.6 ms vs 27 ms for 1080p), not per row.
     * **Exposure**: 60 µs (1/16 000 s class, §1.3: Zamorano25's 61 µs). No distortion.
     """
-    width, height = 7152, 5368
-    f = _focal_from_hfov(width, 70.0)
-    K = camera_matrix(f, f, (width - 1) / 2.0, (height - 1) / 2.0)
-    return CameraModel(
-        width,
-        height,
-        K,
-        np.zeros(5),
-        row_time_s=7e-6,
-        exposure_s=60e-6,
-        name="41 MP phone main camera (sensor orientation)",
-    )
+    return _centred_camera(7152, 5368, 70.0, 7e-6, 60e-6, "41 MP phone main camera (sensor orientation)")
 
 
 # ------------------------------------------------------------------------------------------------

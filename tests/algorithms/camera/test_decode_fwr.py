@@ -218,12 +218,10 @@ def _bench_blobs(
         offset = rng.uniform(-0.25, 0.25, size=2) * distance_m
         position = np.array([*(target.position_world_m[:2] + offset), scene.size_z_m - distance_m])
         tilt, tilt_dir = rng.uniform(0.0, 5.0), rng.uniform(0.0, 2 * math.pi)
-        R = (
-            geometry.R_world_device_from_attitude(
-                rng.uniform(0, 360), tilt * math.cos(tilt_dir), tilt * math.sin(tilt_dir)
-            )
-            @ geometry.R_DEVICE_FRONT_CAMERA
-        )  # the phone's front camera looking up (as the benchmark does)
+        # the phone's front camera looking up (as the benchmark does)
+        R = geometry.R_world_front_camera(
+            rng.uniform(0, 360), tilt * math.cos(tilt_dir), tilt * math.sin(tilt_dir)
+        )
         speed, direction = rng.uniform(0.2, 0.8), rng.uniform(0, 2 * math.pi)
         options = SimOptions(
             camera_velocity_world_m_s=(speed * math.cos(direction), speed * math.sin(direction), 0.0),
