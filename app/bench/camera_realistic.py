@@ -23,8 +23,10 @@ a real venue adds:
 
 Measured per lamp (fully in view, matched to its truth): beacon identified / wrong / missed for each
 decoder that reads the venue's scheme (``robust`` and Luxapose's ``fft`` on tones, ``robust``, Paper A's
-``fwr`` and ``classic`` on Manchester ids), with the number of tone periods inside the lamp and the
-lamp's distance. Per frame: the fix of the whole pipeline (``pose`` with ``robust``; Paper A's
+``fwr`` and ``classic`` on Manchester ids), with the number of tone periods inside the lamp, the
+lamp's distance and the exposure in units of the beacon's shortest feature (a tone's period, a Manchester
+slot): the groups "exposure ≤ ½ period" / "≤ 1 slot" are the lamps whose stripes survive the row's
+integration window, which a user controls by fixing a short exposure. Per frame: the fix of the whole pipeline (``pose`` with ``robust``; Paper A's
 ``dual`` with ``fwr``) — error, ``accuracy_m`` coverage (true horizontal error ≤ the reported 95 %
 radius) and confident wrong fixes (error > 3 × ``accuracy_m`` and > 5 cm). Timing: detect + decode +
 solve on realistic 1080p raw frames, and a 33 MP JPEG against its own JPEG decode time, one core.
@@ -43,6 +45,7 @@ import cv2
 import numpy as np
 
 from app.algorithms import geometry
+from app.algorithms.beacons import manchester
 from app.algorithms.camera.detect import detect_lamps
 from app.algorithms.camera.frames import decode_frame
 from app.algorithms.camera.pipeline import (
@@ -227,6 +230,14 @@ def _lamp_records(drawn: DrawnFrame, venue: VenueSnapshot) -> list[dict[str, Any
                 if truth.beacon_scheme == "tone"
                 else None
             ),
+            # the exposure in units of the beacon's shortest feature: a tone's period, a Manchester slot.
+            # A row integrates the light over its exposure, so a longer window averages the stripes away
+            # (a tone's fundamental vanishes at one full period; a saturated lamp loses single dark slots)
+            "exposure_units": float(
+                spec.exposure_s * truth.beacon_value
+                if truth.beacon_scheme == "tone"
+                else spec.exposure_s / manchester.DEFAULT_SLOT_TIME_S
+            ),
         }
         for decoder in decoders:
             outcome = "missed"
@@ -312,8 +323,11 @@ def _decode_summary(lamps: list[dict[str, Any]]) -> list[dict[str, Any]]:
     groups: list[tuple[str, Callable[[dict[str, Any]], bool]]] = [("all lamps in full view", lambda r: True)]
     if lamps[0]["scheme"] == "tone":
         groups.append(("≥ 1.5 periods in the lamp", lambda r: (r["periods"] or 0.0) >= 1.5))
+        groups.append(("≥ 1.5 periods, exposure ≤ ½ period",
+                       lambda r: (r["periods"] or 0.0) >= 1.5 and r["exposure_units"] <= 0.5))  # fmt: skip
     else:
-        groups += [("≤ 1.5 m", lambda r: r["distance_m"] <= 1.5), ("≤ 2 m", lambda r: r["distance_m"] <= 2.0)]
+        groups += [("≤ 1.5 m", lambda r: r["distance_m"] <= 1.5), ("≤ 2 m", lambda r: r["distance_m"] <= 2.0),
+                   ("≤ 2 m, exposure ≤ 1 slot", lambda r: r["distance_m"] <= 2.0 and r["exposure_units"] <= 1.0)]  # fmt: skip
     rows = []
     for name, keep in groups:
         chosen = [r for r in lamps if keep(r)]

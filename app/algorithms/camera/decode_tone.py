@@ -353,7 +353,11 @@ class _Model:
                     break
                 lam *= 10.0
                 fresh = False
-        sig = _sigma_f(j, r, cost, dof, float(theta[0]), d.bin_dt_s) if with_sigma else math.inf
+        # a known exposure is not a parameter of the fit: its column stays out of f's covariance
+        j_free = j if self.free_e else np.delete(j, 2, axis=1)
+        sig = (
+            _sigma_f(j_free, r, cost, dof, float(theta[0]), d.bin_dt_s, d.span_s) if with_sigma else math.inf
+        )
         folded = self.folded(coef, g) if fold else 0.0
         return _Fit(float(theta[0]), float(theta[1] % 1.0), float(theta[2]), cost, sig, dof, folded)
 
@@ -375,29 +379,66 @@ class _Model:
         return float(np.sum(amp * (fold > 0.3)) / np.sum(amp))
 
 
-def _sigma_f(j: FloatArray, r: FloatArray, cost: float, dof: int, f_hz: float, bin_dt_s: float) -> float:
-    """1-σ of f (Hz): max of the Gauss–Newton σ (scaled by s² = RSS/dof) and a Newey–West sandwich."""
+#: f's Jacobian column keeping less than this share outside the other columns' span is the sharp-edge case
+#: of :func:`_sigma_f` (the response absorbs sub-bin edge shifts; measured 3e-6–1e-5 on realistic frames at
+#: exposures of 0.07–0.17 period, against ≥ 1e-2 for fits whose edges span several bins)
+SHARP_EDGE_INFO = 1e-4
+#: ... and only with at least this many stripe edges (3 periods): with fewer, the envelope trading with the
+#: frequency is a real ambiguity that the edge count must not hide
+SHARP_EDGE_MIN_EDGES = 6.0
+
+
+def _sigma_f(
+    j: FloatArray, r: FloatArray, cost: float, dof: int, f_hz: float, bin_dt_s: float, span_s: float
+) -> float:
+    """1-σ of f (Hz): max of the Gauss–Newton σ (scaled by s² = RSS/dof) and a Newey–West sandwich.
+
+    Both come from f's influence row a = j_f⊥ / ‖j_f⊥‖², j_f⊥ the part of f's Jacobian column that the
+    other columns do not span (the f row of (JᵀJ)⁻¹Jᵀ): Var_GN = s²·‖a‖², Var_HAC = Σ_l w_l Σ_b a_b r_b
+    a_(b+l) r_(b+l). The other columns may be collinear among themselves (a sharp, clipped square wave takes
+    two levels only, so its g and g² response columns coincide) without touching f.
+
+    When f's column lies in their span, the stripe edges are sharper than a bin: only the bins an edge
+    crosses see ∂g/∂f and ∂g/∂φ, and the response's free shape at the intermediate levels of those few bins
+    can mimic any sub-bin shift of the edges. The edges are then still located to their bin: with
+    n_e = 2·f·span edges each known to ±½ bin (σ_t = Δt_bin/√12), the least-squares slope of edge time
+    against edge number gives σ(T/2) = σ_t·√(12 / (n_e (n_e² − 1))) and σ_f = 2 f² σ(T/2) — the
+    resolution of a sharp square wave sampled by rows, which is what the fit falls back to — and the
+    floor of the σ in every case (a near-binary profile fits its rows almost exactly, so the residual alone
+    cannot show how far the edges may move inside their rows).
+    """
     scale = np.linalg.norm(j, axis=0)
-    scale[scale == 0] = 1.0
-    js = j / scale
-    h = js.T @ js
-    ev = np.linalg.eigvalsh(h)
-    # unit-norm columns: a condition number above 1e14 is a degenerate fit (f not determined)
-    if dof < 1 or not ev[0] > 1e-14 * ev[-1]:
+    if dof < 1 or not scale[0] > 0:
         return math.inf
-    hinv = np.linalg.inv(h)
-    # Gauss–Newton: Cov = s²·(JᵀJ)⁻¹, s² = RSS / dof
-    sig_gn = math.sqrt(max(hinv[0, 0], 0.0) * cost / dof) / scale[0]
-    # sandwich (JᵀJ)⁻¹ [Σ_l w_l Σ_b (J_b r_b)(J_{b+l} r_{b+l})ᵀ] (JᵀJ)⁻¹, Bartlett w_l = 1 − l/(L+1), L = half
-    # a stripe period: model error is correlated along the rows, which s²·(JᵀJ)⁻¹ ignores
+    jf = j[:, 0] / scale[0]
+    others = j[:, 1:] / np.where(scale[1:] > 0, scale[1:], 1.0)
+    u, sv, _ = np.linalg.svd(others, full_matrices=False)
+    # rank of the other columns: singular values above 1e-7 of the largest (JᵀJ's 1e-14 condition)
+    basis = u[:, sv > 1e-7 * sv[0]] if sv.size and sv[0] > 0 else u[:, :0]
+    jf_perp = jf - basis @ (basis.T @ jf)
+    info = float(jf_perp @ jf_perp)  # ∈ [0, 1]: the share of f's column no other parameter can mimic
+    n_edges = 2.0 * f_hz * span_s
+    sig_edges = 0.0
+    if n_edges >= 3.0:
+        sigma_t = bin_dt_s / math.sqrt(12.0)
+        sig_edges = 2.0 * f_hz * f_hz * sigma_t * math.sqrt(12.0 / (n_edges * (n_edges**2 - 1.0)))
+    if info < SHARP_EDGE_INFO and n_edges >= SHARP_EDGE_MIN_EDGES:
+        return sig_edges
+    if not info > 1e-12:
+        return math.inf
+    a = jf_perp / info / scale[0]  # f's influence row, Hz per unit of y
+    # Gauss–Newton: Var = s²·‖a‖², s² = RSS / dof
+    sig_gn = math.sqrt(float(a @ a) * cost / dof)
+    # sandwich with Bartlett weights w_l = 1 − l/(L+1), L = half a stripe period: model error is correlated
+    # along the rows, which s²·(JᵀJ)⁻¹ ignores
     lag = max(1, round(0.5 / (f_hz * bin_dt_s)))
-    sc = js * r[:, None] * math.sqrt(r.size / dof)
-    meat = sc.T @ sc
-    for lag_i in range(1, min(lag, sc.shape[0] - 1) + 1):
-        cross = sc[lag_i:].T @ sc[:-lag_i]
-        meat += (1.0 - lag_i / (lag + 1.0)) * (cross + cross.T)
-    sig_hac = math.sqrt(max(float((hinv @ meat @ hinv)[0, 0]), 0.0)) / scale[0]
-    return max(sig_hac, sig_gn)
+    ar = a * r * math.sqrt(r.size / dof)
+    var_hac = float(ar @ ar)
+    for lag_i in range(1, min(lag, ar.size - 1) + 1):
+        var_hac += 2.0 * (1.0 - lag_i / (lag + 1.0)) * float(ar[lag_i:] @ ar[:-lag_i])
+    # the row grid's resolution of the edges is a floor: a near-binary profile fits its own rows almost
+    # exactly, so the residual-based σ alone came out 0.1–0.5 Hz for errors of 1–2 Hz (test_decode_tone)
+    return max(math.sqrt(max(var_hac, 0.0)), sig_gn, sig_edges)
 
 
 def _grid_candidates(

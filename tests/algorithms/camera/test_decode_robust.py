@@ -285,3 +285,26 @@ def test_tone_readings_carry_an_honest_frequency() -> None:
         assert r.frequency_hz is not None and r.frequency_sigma_hz is not None
         # 4 σ: the σ is a 1-σ of a near-Gaussian estimate; 4 keeps a one-in-15 000 false alarm per lamp
         assert 0.0 < r.frequency_sigma_hz and abs(r.frequency_hz - v) <= 4.0 * r.frequency_sigma_hz
+
+
+def test_saturated_lamp_with_an_exposure_longer_than_a_slot_decodes() -> None:
+    # a flat lamp at 2× full scale, exposure 1.5 slots: a single dark slot never drops a clipped row below
+    # full scale, so only the clipped template min(k·g, 1) fits. Measured 12/12 (2/12 with a linear template);
+    # the frames carry no noise source that could excuse a miss of a clipped, well-lit lamp
+    truth = ids(12, 21)
+    opts = SimOptions(led_peak_dn=500.0)
+    results = [robust(b, exposure_s=120e-6) for _, b in frames("manchester", truth, seed=21, options=opts,
+                                                                 exposure_s=120e-6)]  # fmt: skip
+    assert [r.value for r in results] == truth
+
+
+def test_saturated_diffuser_lamp_reads_its_rims_and_never_a_wrong_id() -> None:
+    # a diffuser lamp at 3.5× full scale, exposure 1.75 slots: the clipped centre hides the short dark
+    # gaps, the dim rims keep them. Measured 6/12 read (0/12 without the clipped-envelope look); ≥ 5 leaves
+    # one frame of margin for the seeded noise, and a lamp that is not read must be rejected, not mis-read
+    truth = ids(12, 22)
+    opts = SimOptions(led_peak_dn=900.0, lamp_profile="diffuser")
+    results = [robust(b, exposure_s=140e-6) for _, b in frames("manchester", truth, seed=22, options=opts,
+                                                                 exposure_s=140e-6)]  # fmt: skip
+    assert sum(r.value == v for r, v in zip(results, truth)) >= 5
+    assert all(r.value in (None, v) for r, v in zip(results, truth))

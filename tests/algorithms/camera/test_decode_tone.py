@@ -284,3 +284,22 @@ def test_malformed_inputs_raise() -> None:
         call(tolerance=0.7)
     with pytest.raises(ValueError, match="exposure_s"):
         call(exposure_s=-1.0)
+
+
+def test_sharp_clipped_stripes_decode_with_an_edge_resolution_sigma() -> None:
+    # a saturated lamp at an exposure of 0.07 period: every stripe edge falls inside one row, so only those
+    # rows see ∂g/∂f and the response's free shape there absorbs any sub-row edge shift (the fit's own σ is
+    # then infinite or ~100 Hz). The edges still sit in known rows: σ falls back to that resolution, and it
+    # floors σ everywhere. Measured 12/12 identified with |f̂ − f| ≤ 3σ; before, 8/12 (the rest "degenerate"
+    # or "ambiguous") and those with σ 0.1–0.5 Hz for errors of 1–2 Hz. Noise is seeded; no lamp is marginal
+    rng = np.random.default_rng(77)
+    results = []
+    for f in (2000.0, 2500.0, 3000.0, 4000.0) * 3:
+        row = rng.uniform(12e-6, 25e-6)
+        periods = rng.uniform(4.0, 8.0)
+        lamp = Lamp(f, row, 0.07 / f, periods / (f * row), rng.uniform(600, 900), rng.uniform(0.02, 0.1),
+                    rng.uniform(1.0, 2.5), 1.0, 5, 1.0, 4, 1.5, rng.uniform(0, 1 / f))  # fmt: skip
+        tones = [2000, 2500, 3000, 3500, 4000]
+        results.append((decode(lamp_blob(lamp, rng), lamp, tones), f))
+    assert all(r.value == f for r, f in results), [(r.reason, f) for r, f in results if r.value != f]
+    assert all(abs(r.frequency_hz - f) <= 3.0 * r.frequency_sigma_hz for r, f in results)
