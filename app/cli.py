@@ -251,14 +251,28 @@ def bench_pd(
         list[float] | None, typer.Option("--snr-db", help="Electrical SNR per LED (repeatable).")
     ] = None,
     out: Annotated[Path, typer.Option(help="JSON output file.")] = Path("bench-results/pd.json"),
+    scene: Annotated[
+        str,
+        typer.Option(
+            "--scene",
+            help="paper-c (Paper C's grid), realistic (robot runs as hard as real RSS logs) or all.",
+        ),
+    ] = "all",
+    runs: Annotated[int, typer.Option(help="Realistic robot runs per venue.")] = 6,
 ) -> None:
-    """Photodiode: Paper C's 200-point experiment, immune vs lsq vs trilateration, with the CRLB."""
-    from app.bench import pd
+    """Photodiode: Paper C's 200-point experiment (immune vs lsq vs trilateration, with the CRLB) and the
+    realistic robot runs (model error, drift, tilt, blocked LEDs)."""
+    from app.bench import pd, pd_realistic
 
+    if scene not in ("paper-c", "realistic", "all"):
+        raise typer.BadParameter("--scene must be paper-c, realistic or all")
     config = pd.SMOKE if smoke else pd.PdBenchConfig()
     if snr_db:
         config = pd.PdBenchConfig(**{**config.__dict__, "snrs_db": tuple(snr_db)})
-    pd.run(config, out)
+    realistic = (
+        pd_realistic.REALISTIC_PD_SMOKE if smoke else pd_realistic.RealisticPdConfig(runs_per_scene=runs)
+    )
+    pd.run(config if scene != "realistic" else None, out, realistic=realistic if scene != "paper-c" else None)
 
 
 @bench_app.command("report")

@@ -23,17 +23,21 @@ class MapLed:
     """One LED of a venue's map, as every pipeline needs it.
 
     Positions are venue-frame metres; ``facing`` is the unit emission axis (default straight down). The
-    photodiode fields are optional: physical constants (``tx_power_w`` with ``lambertian_order`` or
-    ``half_power_angle_deg``) or a calibrated gain K (and order) from a survey.
+    camera fields are optional: an LED whose ``beacon_scheme`` and ``beacon_value`` are None sends no
+    camera beacon (it serves photodiode fixes only, and no decoded lamp is ever matched to it); one whose
+    ``diameter_m`` is None names a decoded lamp but is not solved from. The photodiode fields are optional
+    too: physical constants (``tx_power_w`` with ``lambertian_order`` or ``half_power_angle_deg``) or a
+    calibrated gain K (and order) from a survey, and ``model_error_rel``, the LED's model-error fraction ε
+    (None: the venue's :attr:`VenueSnapshot.pd_model_error_rel`).
     """
 
     id: int
-    beacon_scheme: str
-    beacon_value: int
+    beacon_scheme: str | None
+    beacon_value: int | None
     x_m: float
     y_m: float
     z_m: float
-    diameter_m: float
+    diameter_m: float | None
     facing: tuple[float, float, float] = (0.0, 0.0, -1.0)
     tx_power_w: float | None = None
     lambertian_order: float | None = None
@@ -41,6 +45,8 @@ class MapLed:
     calibrated_gain: float | None = None
     calibrated_order: float | None = None
     cdma_code_index: int | None = None
+    #: 1-σ relative photodiode model error ε: σ² = σ_noise² + (ε·P)²; None: the venue's default
+    model_error_rel: float | None = None
 
     @property
     def position_m(self) -> NDArray[np.float64]:
@@ -48,8 +54,10 @@ class MapLed:
         return np.array([self.x_m, self.y_m, self.z_m])
 
     @property
-    def beacon(self) -> tuple[str, int]:
-        """(scheme, value): the key a decoded beacon is matched on."""
+    def beacon(self) -> tuple[str, int] | None:
+        """(scheme, value): the key a decoded beacon is matched on; None for an LED without a beacon."""
+        if self.beacon_scheme is None or self.beacon_value is None:
+            return None
         return (self.beacon_scheme, self.beacon_value)
 
 
@@ -70,6 +78,8 @@ class VenueSnapshot:
     lamp_size_sigma_rel: float = 0.1
     #: how much larger (fraction) the lamps image than their lampshade diameter
     lamp_size_bias: float = 0.0
+    #: photodiode model-error fraction ε of the LEDs whose ``model_error_rel`` is None
+    pd_model_error_rel: float = 0.1
 
     @property
     def size_m(self) -> tuple[float, float, float]:
@@ -82,4 +92,9 @@ class VenueSnapshot:
 
     @cached_property
     def leds_by_beacon(self) -> Mapping[tuple[str, int], MapLed]:
-        return {led.beacon: led for led in self.leds}
+        """The LEDs that send a camera beacon, by (scheme, value); beacon-less LEDs are not in it."""
+        return {beacon: led for led in self.leds if (beacon := led.beacon) is not None}
+
+    def model_error_rel_of(self, led: MapLed) -> float:
+        """The photodiode model-error fraction ε that applies to ``led``: its own, else the venue's."""
+        return self.pd_model_error_rel if led.model_error_rel is None else led.model_error_rel

@@ -107,7 +107,7 @@ def bench_decode_rate(config: BenchConfig, rng: np.random.Generator) -> dict[str
     sim_leds, map_leds = scene_leds(scene)
     camera = paper_a_front_camera()
     target = sim_leds[TARGET_LED - 1]
-    codebook = [(m.beacon_scheme, m.beacon_value) for m in map_leds]
+    codebook = [m.beacon for m in map_leds if m.beacon is not None]
     rows = []
     for distance in DISTANCES_M:
         counts = {d: {"ok": 0, "wrong": 0} for d in DECODERS}

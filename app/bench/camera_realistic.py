@@ -208,7 +208,7 @@ def _lamp_records(drawn: DrawnFrame, venue: VenueSnapshot) -> list[dict[str, Any
     """Per fully visible lamp: which decoders identified it (correct / wrong / missed), periods, distance."""
     spec = camera_spec(drawn.camera)
     prepared, _, row_time_s, _ = prepare_frame(drawn.image, spec)
-    codebook = [led.beacon for led in venue.leds]
+    codebook = [led.beacon for led in venue.leds if led.beacon is not None]
     detection = detect_lamps(prepared, max_dark_rows=longest_dark_rows(codebook, row_time_s))
     schemes = {scheme for scheme, _ in codebook}
     decoders = [d for d, readable in DECODER_SCHEMES.items() if schemes & set(readable)]
@@ -234,9 +234,9 @@ def _lamp_records(drawn: DrawnFrame, venue: VenueSnapshot) -> list[dict[str, Any
             # A row integrates the light over its exposure, so a longer window averages the stripes away
             # (a tone's fundamental vanishes at one full period; a saturated lamp loses single dark slots)
             "exposure_units": float(
-                spec.exposure_s * truth.beacon_value
+                (spec.exposure_s or 0.0) * truth.beacon_value
                 if truth.beacon_scheme == "tone"
-                else spec.exposure_s / manchester.DEFAULT_SLOT_TIME_S
+                else (spec.exposure_s or 0.0) / manchester.DEFAULT_SLOT_TIME_S
             ),
         }
         for decoder in decoders:

@@ -25,6 +25,7 @@ import numpy as np
 
 from app.algorithms.photodiode.crlb import position_crlb
 from app.algorithms.photodiode.pipeline import run_pd_solver
+from app.bench import pd_realistic
 from app.bench.report import fmt, machine_facts, summarize, table, write_json
 from app.simulation.photodiode import paper_c_leds, paper_c_receiver, paper_c_test_grid, simulate_powers
 
@@ -44,18 +45,30 @@ class PdBenchConfig:
 SMOKE = PdBenchConfig(snrs_db=(40.0,), points_per_height=2, heights=2)
 
 
-def run(config: PdBenchConfig, out: Path) -> dict[str, Any]:
+def run(
+    config: PdBenchConfig | None, out: Path, *, realistic: pd_realistic.RealisticPdConfig | None = None
+) -> dict[str, Any]:
+    """Paper C's grid (``config``) and/or the realistic robot runs (``realistic``); JSON to ``out``."""
+    started = time.perf_counter()
+    result: dict[str, Any] = {"benchmark": "pd", "machine": machine_facts()}
+    if config is not None:
+        result.update(run_paper_c(config))
+    if realistic is not None:
+        result["realistic"] = pd_realistic.bench_realistic_pd(realistic)
+        print(pd_realistic.render_realistic_pd(result["realistic"]))
+    result["elapsed_s"] = time.perf_counter() - started
+    write_json(out, result)
+    print(f"wrote {out} ({result['elapsed_s']:.0f} s)")
+    return result
+
+
+def run_paper_c(config: PdBenchConfig) -> dict[str, Any]:
+    """Paper C's 200-point grid at each SNR, then the timing table (printed as it goes)."""
     rng = np.random.default_rng(config.seed)
     leds = list(paper_c_leds())
     receiver = paper_c_receiver()
     grid = paper_c_test_grid().reshape(8, 25, 3)[: config.heights, : config.points_per_height].reshape(-1, 3)
-    result: dict[str, Any] = {
-        "benchmark": "pd",
-        "config": config.__dict__,
-        "machine": machine_facts(),
-        "snr": [],
-    }
-    started = time.perf_counter()
+    result: dict[str, Any] = {"config": config.__dict__, "snr": []}
     for snr in config.snrs_db:
         samples = simulate_powers(grid, tuple(leds), receiver, rng, snr_db=snr)
         per_point: list[dict[str, Any]] = []
@@ -97,9 +110,6 @@ def run(config: PdBenchConfig, out: Path) -> dict[str, Any]:
         grid, leds, receiver, rng, snr_db=config.snrs_db[len(config.snrs_db) // 2]
     )
     print(render_timing(result["timing"]))
-    result["elapsed_s"] = time.perf_counter() - started
-    write_json(out, result)
-    print(f"wrote {out} ({result['elapsed_s']:.0f} s)")
     return result
 
 
@@ -129,9 +139,11 @@ def bench_timing(
 
 def render(result: dict[str, Any]) -> str:
     """Every table of a ``vlp bench pd`` run, from its JSON (as printed during the run)."""
-    parts = [render_snr(section) for section in result["snr"]]
+    parts = [render_snr(section) for section in result.get("snr", [])]
     if "timing" in result:
         parts.append(render_timing(result["timing"]))
+    if "realistic" in result:
+        parts.append(pd_realistic.render_realistic_pd(result["realistic"]))
     return "\n".join(parts)
 
 

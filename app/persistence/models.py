@@ -52,6 +52,8 @@ class Venue(TimestampMixin, Base):
     lamp_size_sigma_rel: Mapped[float] = mapped_column(Float, default=0.1, server_default="0.1")
     #: how much larger (fraction) the lamps image than their lampshade (a halo, a diffuser's glow)
     lamp_size_bias: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
+    #: photodiode model-error fraction ε of the LEDs that state none (``Led.model_error_rel``)
+    pd_model_error_rel: Mapped[float] = mapped_column(Float, default=0.1, server_default="0.1")
     map_version: Mapped[int] = mapped_column(Integer, default=1)
 
     leds: Mapped[list[Led]] = relationship(
@@ -63,6 +65,7 @@ class Venue(TimestampMixin, Base):
 
     __table_args__ = (
         CheckConstraint("size_x_m > 0 AND size_y_m > 0 AND size_z_m > 0", name="positive_size"),
+        CheckConstraint("pd_model_error_rel >= 0", name="nonnegative_pd_model_error"),
     )
 
 
@@ -86,6 +89,9 @@ class Controller(TimestampMixin, Base):
 class Led(TimestampMixin, Base):
     """One ceiling LED of a venue: where it is, what it sends, how it radiates.
 
+    An LED without a camera beacon (``beacon_scheme`` and ``beacon_value`` both NULL) serves photodiode
+    fixes only; one without ``diameter_m`` names a decoded lamp but is not solved from by a camera.
+
     The columns after ``venue_id`` are the LED's fields (:data:`LED_FIELD_COLUMNS`); their order here is
     the column order of the LED-map CSV.
     """
@@ -100,10 +106,12 @@ class Led(TimestampMixin, Base):
     x_m: Mapped[float] = mapped_column(Float)
     y_m: Mapped[float] = mapped_column(Float)
     z_m: Mapped[float] = mapped_column(Float)
-    diameter_m: Mapped[float] = mapped_column(Float)
-    beacon_scheme: Mapped[str] = mapped_column(String(32))
+    #: lampshade (emitting disc) diameter, metres; NULL: unknown (the camera cannot solve from the LED)
+    diameter_m: Mapped[float | None] = mapped_column(Float, nullable=True)
+    #: NULL together with ``beacon_value``: the LED sends no camera beacon (photodiode fixes only)
+    beacon_scheme: Mapped[str | None] = mapped_column(String(32), nullable=True)
     #: Manchester id, extended id, or tone frequency in Hz, by scheme
-    beacon_value: Mapped[int] = mapped_column(Integer)
+    beacon_value: Mapped[int | None] = mapped_column(Integer, nullable=True)
     #: unit normal of the emitting face in the venue frame; (0, 0, -1) is straight down
     facing_x: Mapped[float] = mapped_column(Float, default=0.0)
     facing_y: Mapped[float] = mapped_column(Float, default=0.0)
@@ -116,6 +124,9 @@ class Led(TimestampMixin, Base):
     calibrated_gain: Mapped[float | None] = mapped_column(Float, nullable=True)
     calibrated_order: Mapped[float | None] = mapped_column(Float, nullable=True)
     cdma_code_index: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    #: photodiode model-error fraction ε: the 1-σ of measured/model − 1 that the noise does not explain,
+    #: so σ² = σ_noise² + (ε·P)²; NULL: the venue's ``pd_model_error_rel``
+    model_error_rel: Mapped[float | None] = mapped_column(Float, nullable=True)
     # provisioning --------------------------------------------------------------------------
     controller_id: Mapped[int | None] = mapped_column(
         RecordIdType, ForeignKey("controller.id", ondelete="SET NULL"), nullable=True, index=True
@@ -130,7 +141,10 @@ class Led(TimestampMixin, Base):
         return [self.facing_x, self.facing_y, self.facing_z]
 
     @property
-    def beacon(self) -> dict[str, Any]:
+    def beacon(self) -> dict[str, Any] | None:
+        """The camera beacon as the API nests it, or None for an LED without one."""
+        if self.beacon_scheme is None or self.beacon_value is None:
+            return None
         return {"scheme": self.beacon_scheme, "value": self.beacon_value}
 
     __table_args__ = (
@@ -138,6 +152,12 @@ class Led(TimestampMixin, Base):
         UniqueConstraint("venue_id", "cdma_code_index"),
         UniqueConstraint("controller_id", "channel"),
         CheckConstraint("diameter_m > 0", name="positive_diameter"),
+        CheckConstraint(
+            "(beacon_scheme IS NULL AND beacon_value IS NULL) OR "
+            "(beacon_scheme IS NOT NULL AND beacon_value IS NOT NULL)",
+            name="beacon_both_or_neither",
+        ),
+        CheckConstraint("model_error_rel >= 0", name="nonnegative_model_error"),
     )
 
 

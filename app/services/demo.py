@@ -48,11 +48,14 @@ def _load_scene(session: Session, scene: Scene) -> None:
             "size_y_m": scene.size_y_m,
             "size_z_m": scene.size_z_m,
             "y_axis_azimuth_deg": scene.y_axis_azimuth_deg,
+            "pd_model_error_rel": scene.pd_model_error_rel,
         },
     )
     leds = []
     for led in scene.leds:
         fields = {k: v for k, v in asdict(led).items() if v is not None}
-        fields["beacon"] = {"scheme": fields.pop("beacon_scheme"), "value": fields.pop("beacon_value")}
+        scheme, value = fields.pop("beacon_scheme", None), fields.pop("beacon_value", None)
+        # a scene LED without a beacon (scheme and value None) is a photodiode-only LED
+        fields["beacon"] = None if scheme is None or value is None else {"scheme": scheme, "value": value}
         leds.append(fields)
     replace_led_map(session, venue.id, leds, "*")

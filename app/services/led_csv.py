@@ -6,10 +6,13 @@ given)::
 
     label,x_m,y_m,z_m,diameter_m,beacon_scheme,beacon_value,facing_x,facing_y,facing_z,
     tx_power_w,lambertian_order,half_power_angle_deg,calibrated_gain,calibrated_order,
-    cdma_code_index,controller_id,channel
+    cdma_code_index,model_error_rel,controller_id,channel
 
-Required: the columns a new LED must give (x_m, y_m, z_m, diameter_m, beacon_value), except
-``beacon_scheme``, which defaults to the venue's default scheme. ``facing_*`` default to (0, 0, -1).
+Required: the columns a new LED must give (x_m, y_m, z_m). An empty ``beacon_scheme`` next to a
+``beacon_value`` is the venue's default scheme; both empty (or both columns left out) is an LED without a
+camera beacon, which then needs a photodiode parameter (checked with the LED's other rules); a scheme
+without a value is an error. An empty ``diameter_m`` is an unknown lampshade. ``facing_*`` default to
+(0, 0, -1).
 Each cell is read as its column's type (float, int or text), also taken from the model. Spaces and
 tabs around a cell are padding; inside a cell (or a column name) a control character, line break or
 bidirectional control is an error naming its line and column (:mod:`app.services.text_rules`). Lines
@@ -40,9 +43,9 @@ COLUMNS = LED_FIELD_COLUMNS
 FLOAT_COLUMNS = tuple(c for c in COLUMNS if led_column_type(c) is float)
 INT_COLUMNS = tuple(c for c in COLUMNS if led_column_type(c) is int)
 TEXT_COLUMNS = tuple(c for c in COLUMNS if led_column_type(c) is str)
-#: columns the CSV may leave out although the model needs them: filled from the venue
-VENUE_DEFAULTS = ("beacon_scheme",)
-REQUIRED = tuple(c for c in COLUMNS if led_column_required(c) and c not in VENUE_DEFAULTS)
+#: the columns every line must fill (the model's non-null columns without a default); an empty
+#: ``beacon_scheme`` is filled from the venue when ``beacon_value`` is given
+REQUIRED = tuple(c for c in COLUMNS if led_column_required(c))
 #: the nested API fields that the CSV spreads over several columns (``beacon_*``, ``facing_*``)
 NESTED_PREFIXES = ("beacon_", "facing_")
 FACING_COLUMNS = tuple(c for c in COLUMNS if c.startswith("facing_"))
@@ -157,10 +160,19 @@ def _parse_record(
         except ValueError:
             kind = "a finite number" if column in FLOAT_COLUMNS else "an integer"
             errors.append({"line": line, "column": column, "message": f"{cell!r} is not {kind}"})
+    if (
+        "beacon_scheme" in values and (record.get("beacon_value") or "").strip() == ""
+    ):  # empty, not unreadable
+        message = "required with a beacon_scheme (leave both empty for an LED without a camera beacon)"
+        errors.append({"line": line, "column": "beacon_value", "message": message})
     if errors:
         return None, errors
     led: dict[str, Any] = {k: v for k, v in values.items() if not k.startswith(NESTED_PREFIXES)}
-    led["beacon"] = {"scheme": values.get("beacon_scheme", default_scheme), "value": values["beacon_value"]}
+    led["beacon"] = (
+        None  # no camera beacon: a photodiode-only LED
+        if "beacon_value" not in values
+        else {"scheme": values.get("beacon_scheme", default_scheme), "value": values["beacon_value"]}
+    )
     if any(c in values for c in FACING_COLUMNS):  # a partly given facing keeps the model's defaults
         led["facing"] = [values.get(c, led_column_default(c)) for c in FACING_COLUMNS]
     return led, []

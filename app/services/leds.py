@@ -2,8 +2,8 @@
 
 Every write locks the venue's map first (:func:`app.services.venues.locked_map`, which also evaluates
 the request's If-Match / If-None-Match), then reads the current LEDs, checks the change against them
-(inside the box, beacon unique, CDMA code unique, controller exists, controller channel unique, the
-venue's LED limit) and only then bumps the map version and writes, in the same transaction. A write
+(inside the box, usable — a camera beacon or a photodiode parameter —, beacon unique, CDMA code unique,
+controller exists, controller channel unique, the venue's LED limit) and only then bumps the map version and writes, in the same transaction. A write
 that changes nothing keeps the version, but its preconditions are evaluated all the same: a stale
 If-Match is 412 for it too.
 """
@@ -32,6 +32,27 @@ LedFields = Mapping[str, Any]
 
 #: the setting that caps the LEDs of one venue, named in the errors that enforce it
 LED_LIMIT_SETTING = "VLP_MAX_LEDS_PER_VENUE"
+
+#: the photodiode parameters any one of which makes an LED without a camera beacon usable: a transmit
+#: power or a calibrated gain (the received-power model), or a CDMA code (its signal in a sample stream)
+PD_PARAMETER_FIELDS = ("tx_power_w", "calibrated_gain", "cdma_code_index")
+
+
+def usability_problem(fields: Mapping[str, Any]) -> str | None:
+    """Why an LED could serve no fix at all — neither a camera beacon nor a photodiode parameter — or None.
+
+    The reason reads after the LED's name: ``f"LED 7 {problem}"``.
+
+    ``fields`` in either shape: the API's (a nested ``beacon``) or the model's columns (``beacon_value``).
+    """
+    if fields.get("beacon") is not None or fields.get("beacon_value") is not None:
+        return None
+    if any(fields.get(name) is not None for name in PD_PARAMETER_FIELDS):
+        return None
+    return (
+        "needs a camera beacon or a photodiode parameter (tx_power_w, calibrated_gain or cdma_code_index): "
+        "without either no fix can use it"
+    )
 
 
 def get_led_map(session: Session, venue_id: int) -> tuple[Venue, list[Led]]:
@@ -192,9 +213,9 @@ def _to_columns(fields: LedFields, *, partial: bool = False) -> dict[str, Any]:
     """
     row: dict[str, Any] = {}
     for key, value in fields.items():
-        if key == "beacon":
-            row["beacon_scheme"] = value["scheme"]
-            row["beacon_value"] = value["value"]
+        if key == "beacon":  # None: no camera beacon, both columns NULL
+            row["beacon_scheme"] = None if value is None else value["scheme"]
+            row["beacon_value"] = None if value is None else value["value"]
         elif key == "facing":
             row["facing_x"], row["facing_y"], row["facing_z"] = (float(v) for v in value)
         elif key in LED_FIELD_COLUMNS:
@@ -221,7 +242,8 @@ def _check_map(
     existing: Sequence[Led],
     rewriting: Collection[int] = (),
 ) -> None:
-    """Reject rows outside the venue (422), unknown controllers (422) and duplicates (409).
+    """Reject rows outside the venue (422), unusable rows (neither a beacon nor a photodiode parameter,
+    422), unknown controllers (422) and duplicates (409).
 
     ``existing``: the venue's LEDs that stay as they are. ``rewriting``: ids of the stored LEDs that
     ``rows`` replace (the LED being patched, or the whole map), whose current values must not count.
@@ -240,6 +262,8 @@ def _check_map(
                     ),
                 }
             )
+        if (problem := usability_problem(row)) is not None:
+            errors.append({"index": i, "message": f"{_describe(row, i if many else None)} {problem}"})
     controller_ids = {row["controller_id"] for row in rows if row.get("controller_id") is not None}
     if controller_ids:
         known = set(session.scalars(select(Controller.id).where(Controller.id.in_(controller_ids))))
@@ -249,7 +273,9 @@ def _check_map(
         raise InvalidInput("; ".join(e["message"] for e in errors[:5]), errors=errors)
 
     seen_beacons: dict[tuple[str, int], str] = {
-        (led.beacon_scheme, led.beacon_value): f"LED {led.id}" for led in existing
+        (led.beacon_scheme, led.beacon_value): f"LED {led.id}"
+        for led in existing
+        if led.beacon_scheme is not None and led.beacon_value is not None
     }
     seen_codes: dict[int, str] = {
         led.cdma_code_index: f"LED {led.id}" for led in existing if led.cdma_code_index is not None
@@ -271,14 +297,17 @@ def _check_map(
                 )
     for i, row in enumerate(rows):
         who = _describe(row, i if many else None)
-        beacon = (row["beacon_scheme"], row["beacon_value"])
-        if beacon in seen_beacons:
-            raise Conflict(
-                f"{who} has beacon {beacon[0]} {beacon[1]}, already used by {seen_beacons[beacon]} "
-                f"of venue {venue.id}; beacons must be unique within a venue",
-                index=i,
-            )
-        seen_beacons[beacon] = _describe(row, i) if many else "another LED"
+        if (
+            row["beacon_scheme"] is not None and row["beacon_value"] is not None
+        ):  # beacon-less LEDs never clash
+            beacon = (row["beacon_scheme"], row["beacon_value"])
+            if beacon in seen_beacons:
+                raise Conflict(
+                    f"{who} has beacon {beacon[0]} {beacon[1]}, already used by {seen_beacons[beacon]} "
+                    f"of venue {venue.id}; beacons must be unique within a venue",
+                    index=i,
+                )
+            seen_beacons[beacon] = _describe(row, i) if many else "another LED"
         code = row.get("cdma_code_index")
         if code is not None:
             if code in seen_codes:

@@ -19,7 +19,7 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from app.algorithms.fix import Fix
-from app.algorithms.photodiode.calibrate import calibrate_leds
+from app.algorithms.photodiode.calibrate import calibrate_leds, model_error_rel
 from app.algorithms.photodiode.channel import LedEmitter
 from app.algorithms.photodiode.pipeline import PdOptions, PowerReading, SampleStream, locate_from_powers
 from app.errors import InvalidInput, NotFound
@@ -80,6 +80,8 @@ class LedCalibration:
     rms_residual: float | None
     relative_rms: float | None
     points_used: int
+    #: the model error ε stored for the LED (:func:`~app.algorithms.photodiode.calibrate.model_error_rel`)
+    model_error_rel: float | None = None
 
 
 @dataclass(frozen=True)
@@ -92,6 +94,18 @@ class CalibrationOutcome:
     reason: str | None
     stored: bool
     leds: tuple[LedCalibration, ...]
+
+
+#: the largest model error the LED map stores (its schema's limit): a misfit beyond it says the model does
+#: not describe the LED at all, and is stored as this limit
+MAX_MODEL_ERROR_REL = 1.0
+
+
+def _stored_model_error(value: float) -> float | None:
+    """ε as the map stores it: None when undetermined (≤ 2 points), at most :data:`MAX_MODEL_ERROR_REL`."""
+    if not math.isfinite(value):
+        return None
+    return min(value, MAX_MODEL_ERROR_REL)
 
 
 def calibrate_venue(
@@ -123,7 +137,9 @@ def calibrate_venue(
                 f"(0–{size[0]:g} × 0–{size[1]:g} × 0–{size[2]:g} m)"
             )
     index = {led.id: i for i, led in enumerate(leds)}
-    by_beacon = {(led.beacon_scheme, led.beacon_value): led.id for led in leds}
+    by_beacon = {
+        (led.beacon_scheme, led.beacon_value): led.id for led in leds if led.beacon_scheme is not None
+    }
     powers = np.full((len(survey), len(leds)), np.nan)
     for s, point in enumerate(survey):
         seen: set[int] = set()
@@ -173,6 +189,7 @@ def calibrate_venue(
         if i not in led_reasons and not all(math.isfinite(float(v)) for v in numbers):
             led_reasons[i] = "numerical failure: the fit's gain, order or residuals are not finite"
     all_ok = bool(leds) and not led_reasons
+    model_error = model_error_rel(relative_rms, points_used)  # ε per LED (NaN where undetermined)
     for i, led in enumerate(leds):
         ok = i not in led_reasons
         per_led.append(
@@ -181,6 +198,7 @@ def calibrate_venue(
                 gain_k=float(gain_k[i]) if ok else None, order_m=float(order_m[i]) if ok else None,
                 rms_residual=float(rms_residual[i]) if ok else None,
                 relative_rms=float(relative_rms[i]) if ok else None, points_used=int(points_used[i]),
+                model_error_rel=_stored_model_error(float(model_error[i])) if ok else None,
             )
         )  # fmt: skip
     stored = False
@@ -189,6 +207,7 @@ def calibrate_venue(
         for i, led in enumerate(leds):
             led.calibrated_gain = float(gain_k[i])
             led.calibrated_order = float(order_m[i])
+            led.model_error_rel = _stored_model_error(float(model_error[i]))
         session.commit()
         stored = True
     reason = None

@@ -27,6 +27,7 @@ def map_led_from_row(led: Led) -> MapLed:
         tx_power_w=led.tx_power_w, lambertian_order=led.lambertian_order,
         half_power_angle_deg=led.half_power_angle_deg, calibrated_gain=led.calibrated_gain,
         calibrated_order=led.calibrated_order, cdma_code_index=led.cdma_code_index,
+        model_error_rel=led.model_error_rel,
     )  # fmt: skip
 
 
@@ -37,6 +38,7 @@ def snapshot_from_rows(venue: Venue, leds: Sequence[Led]) -> VenueSnapshot:
         size_z_m=venue.size_z_m, y_axis_azimuth_deg=venue.y_axis_azimuth_deg,
         leds=tuple(map_led_from_row(led) for led in leds), map_sigma_m=venue.map_sigma_m,
         lamp_size_sigma_rel=venue.lamp_size_sigma_rel, lamp_size_bias=venue.lamp_size_bias,
+        pd_model_error_rel=venue.pd_model_error_rel,
     )  # fmt: skip
 
 

@@ -50,6 +50,8 @@ class Scene:
     size_z_m: float
     y_axis_azimuth_deg: float
     leds: tuple[SceneLed, ...] = field(default_factory=tuple)
+    #: the photodiode model error ε the venue states (VenueSnapshot.pd_model_error_rel; service default 10 %)
+    pd_model_error_rel: float = 0.1
 
 
 PAPER_A_GRID_X_M = (0.465, 1.484, 2.503)
@@ -151,6 +153,8 @@ def paper_c_room() -> Scene:
         size_z_m=4.0,
         y_axis_azimuth_deg=0.0,
         leds=leds,
+        # Paper C's room is a simulation of the exact Lambertian model (noise only): no model error to state
+        pd_model_error_rel=0.0,
     )
 
 
@@ -232,21 +236,23 @@ def scene_snapshot(scene: Scene, *, venue_id: int = 1, map_version: int = 1) -> 
     return VenueSnapshot(
         id=venue_id, map_version=map_version, size_x_m=scene.size_x_m, size_y_m=scene.size_y_m,
         size_z_m=scene.size_z_m, y_axis_azimuth_deg=scene.y_axis_azimuth_deg, leds=leds,
+        pd_model_error_rel=scene.pd_model_error_rel,
     )  # fmt: skip
 
 
 def scene_leds(scene: Scene) -> tuple[list[SimLed], list[MapLed]]:
     """The scene's LEDs for the camera simulator and as the pipelines' LED map (ids 1..N in scene order)."""
     mapped = list(scene_snapshot(scene).leds)
+    # the simulator's lamps from the scene itself (every scene LED has a beacon and a diameter), ids as mapped
     sim = [
         SimLed(
-            led_id=led.id,
+            led_id=mapped_led.id,
             position_world_m=np.array([led.x_m, led.y_m, led.z_m]),
             diameter_m=led.diameter_m,
             waveform=waveform_for_beacon(led.beacon_scheme, led.beacon_value),
             beacon_scheme=led.beacon_scheme,
             beacon_value=led.beacon_value,
         )
-        for led in mapped
+        for led, mapped_led in zip(scene.leds, mapped, strict=True)
     ]
     return sim, mapped

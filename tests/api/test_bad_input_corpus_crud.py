@@ -580,7 +580,7 @@ def _cases() -> list[Case]:
     csv_case("CR LF line ends, a bad number", f"{header}\r\nA,1,1,2,0.1,40\r\nB,one,1,2,0.1,41\r\n")
     csv_case("unknown column", f"{header},colour\nA,1,1,2,0.1,40,red\n")
     csv_case("repeated column", f"{header},x_m\nA,1,1,2,0.1,40,1\n")
-    csv_case("missing column", "label,x_m,y_m,z_m,beacon_value\nA,1,1,2,40\n")
+    csv_case("missing column", "label,x_m,y_m,diameter_m,beacon_value\nA,1,1,0.1,40\n")  # no z_m
     csv_case("more cells than columns", f"{header}\nA,1,1,2,0.1,40,extra\n")
     for label, cell in _rows(
         {

@@ -442,7 +442,7 @@ def _pd_cases() -> list[Case]:
         Case("solver oracle", lambda s: post_pd(s, body(s, solver="oracle")), 422),
     ]  # fmt: skip
     for solver in ("lsq", "trilateration", "immune"):
-        extra = {"solver": solver, "seed": 1}
+        extra = {"solver": solver, **({"seed": 1} if solver == "immune" else {})}  # seed: immune's alone
         cases += [
             Case(f"bug: powers 1e308 ({solver})", lambda s, e=extra: post_pd(s, {"measurements": with_powers(s, 1e308), **e}), 422),
             Case(f"powers at the ceiling 1e12 ({solver})", lambda s, e=extra: post_pd(s, {"measurements": with_powers(s, 1e12), **e}), 200),
@@ -542,8 +542,9 @@ def test_pd_powers_that_overflow_the_model_are_no_fixes_with_reasons(service: Se
     """The algorithmic side of the bugs: within the schema's bounds, each solver says why it has no fix."""
     for solver, power, words in (("trilateration", 1e-320, "numerical failure"), ("immune", 1e-320, "numerical failure"),
                                  ("trilateration", 1e12, "no position fits"), ("lsq", 1e12, "inconsistent")):  # fmt: skip
+        seed = {"seed": 1} if solver == "immune" else {}  # seed: the immune algorithm's alone
         fix = assert_sane_fix(
-            post_pd(service, {"measurements": with_powers(service, power), "solver": solver, "seed": 1}), 200
+            post_pd(service, {"measurements": with_powers(service, power), "solver": solver, **seed}), 200
         )
         assert fix["position"] is None and words in fix["no_fix_reason"], (
             solver,

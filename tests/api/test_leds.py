@@ -190,7 +190,11 @@ def test_broken_csv_is_422_with_line_numbers_and_changes_nothing(
     headers = {**keys.admin, "content-type": "text/csv", "If-Match": before[0]}
     cases = {
         "x_m,y_m,z_m,diameter_m,beacon_value\n0.5,0.5,2.65,0.2,1\n0.5,abc,2.65,0.2,2\n": "line 3, y_m",
-        "x_m,y_m,z_m,diameter_m,beacon_value\n0.5,0.5,2.65,,1\n": "line 2, diameter_m",
+        # an empty diameter is an unknown lampshade (allowed); an empty height is not
+        "x_m,y_m,z_m,diameter_m,beacon_value\n0.5,0.5,,0.2,1\n": "line 2, z_m",
+        # a scheme without a value; and no beacon with no photodiode parameter either
+        "x_m,y_m,z_m,diameter_m,beacon_scheme,beacon_value\n0.5,0.5,2.65,0.2,tone,\n": "line 2, beacon_value",
+        "x_m,y_m,z_m,diameter_m,beacon_value\n0.5,0.5,2.65,0.2,\n": "needs a camera beacon or a photodiode",
         "x_m,y_m,z_m,diameter_m,colour\n": "unknown column",
         "x_m,y_m\n1,1\n": "missing required",
         "x_m,y_m,z_m,diameter_m,beacon_value\n0.5,0.5,2.65,0.2,1,99\n": "more cells",

@@ -258,6 +258,9 @@ def test_every_database_operation_answers_503_with_retry_after_when_the_database
 def _resources(client: TestClient, keys: Keys, venue: dict[str, Any]) -> dict[str, int]:
     """One stored record of each kind a PATCH changes, by the path parameter that names it."""
     led_id = client.get(f"/v1/venues/{venue['id']}/leds", headers=keys.viewer).json()["leds"][0]["id"]
+    # a photodiode parameter too, so that the LED's beacon may be cleared (it stays usable)
+    pd = client.patch(f"/v1/venues/{venue['id']}/leds/{led_id}", json={"tx_power_w": 1.0}, headers=keys.admin)
+    assert pd.status_code == 200, pd.text
     controller = client.post("/v1/controllers", json={"name": "c", "address": "loop://"}, headers=keys.admin)
     left = client.post("/v1/camera-profiles", json=PIXEL_FRONT, headers=keys.admin)
     right = client.post("/v1/camera-profiles", json={**PIXEL_FRONT, "name": "right"}, headers=keys.admin)
@@ -290,11 +293,17 @@ def test_patch_fields_are_nullable_exactly_where_null_is_accepted(
         body = _resolve(spec, operation["requestBody"]["content"]["application/json"]["schema"])
         assert body.get("required", []) == [], path
         for field, prop in body["properties"].items():
+            before = client.get(url, headers=keys.viewer).json()
             response = client.patch(url, json={field: None}, headers=keys.admin)
             if accepts_null(prop):
                 assert response.status_code == 200, (path, field, response.text)
             else:
                 assert response.status_code == 422 and field in response.json()["detail"], (path, field)
+            if field == "beacon" and before.get("beacon") is not None:
+                # an LED without a beacon must keep a photodiode parameter: give the beacon back, so
+                # clearing tx_power_w next is tried on an LED that stays usable
+                restored = client.patch(url, json={"beacon": before["beacon"]}, headers=keys.admin)
+                assert restored.status_code == 200, restored.text
             checked += 1
     assert checked >= 40  # venues, LEDs, controllers, camera profiles, stereo rigs: every field
 

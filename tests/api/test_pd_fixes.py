@@ -48,6 +48,16 @@ def lsq_crlb_m(client: TestClient, keys: Keys, room: dict) -> float:
     return fix["uncertainty"]["crlb_m"]
 
 
+def _survey(room: dict, positions: np.ndarray, rng: np.random.Generator) -> list[dict]:
+    """A calibration survey body: Paper C's powers at 40 dB at each known position (S, 3)."""
+    samples = simulate_powers(positions, paper_c_leds(), paper_c_receiver(), rng, snr_db=40.0)
+    return [
+        {"x_m": float(p[0]), "y_m": float(p[1]), "z_m": float(p[2]),
+         "measurements": [{"led_id": led["id"], "power": float(w)} for led, w in zip(room["leds"], row, strict=True)]}
+        for p, row in zip(positions, samples.measured, strict=True)
+    ]  # fmt: skip
+
+
 def _fix(client: TestClient, keys: Keys, venue_id: int, body: dict) -> Any:
     return client.post(f"/v1/venues/{venue_id}/fixes/pd", json=body, headers=keys.device)
 
@@ -59,7 +69,11 @@ def test_pd_fix_from_powers(client: TestClient, keys: Keys, room_c: dict, solver
         client,
         keys,
         room_c["venue"]["id"],
-        {"measurements": _measure(room_c, tuple(truth), 3), "solver": solver, "seed": 4},
+        {
+            "measurements": _measure(room_c, tuple(truth), 3),
+            "solver": solver,
+            **({"seed": 4} if solver == "immune" else {}),
+        },
     )
     assert response.status_code == 200, response.text
     fix = response.json()
@@ -131,14 +145,8 @@ def test_bad_pd_input_is_4xx(client: TestClient, keys: Keys, room_c: dict) -> No
 def test_calibration_recovers_gain_and_order_and_stores_them(
     client: TestClient, keys: Keys, room_c: dict
 ) -> None:
-    rng = np.random.default_rng(21)
     positions = np.array([[x, y, z] for x in (0.5, 1.5, 2.5) for y in (0.5, 1.5, 2.5) for z in (0.5, 1.5)])
-    samples = simulate_powers(positions, paper_c_leds(), paper_c_receiver(), rng, snr_db=40.0)
-    survey = [
-        {"x_m": float(p[0]), "y_m": float(p[1]), "z_m": float(p[2]),
-         "measurements": [{"led_id": led["id"], "power": float(w)} for led, w in zip(room_c["leds"], row, strict=True)]}
-        for p, row in zip(positions, samples.measured, strict=True)
-    ]  # fmt: skip
+    survey = _survey(room_c, positions, np.random.default_rng(21))
     venue_id = room_c["venue"]["id"]
     before = snapshot(client, keys, venue_id)
     dry = client.post(
@@ -179,3 +187,50 @@ def test_two_leds_and_a_known_height_are_enough(client: TestClient, keys: Keys, 
     assert fix["position"] is not None, fix["no_fix_reason"]
     # 40 dB: the (x, y) CRLB here is a few cm; 10 cm is a loose bound against a wrong (mirror) fix 4 m away
     assert np.hypot(fix["position"]["x_m"] - 1.0, fix["position"]["y_m"] - 2.0) < 0.10
+
+
+def test_calibration_states_each_leds_model_error(client: TestClient, keys: Keys, room_c: dict) -> None:
+    # a survey of the exact model at 1 % noise: the relative misfit is the noise (≈ 1 %), so every LED gets
+    # the floor of 5 % (what a level survey cannot see: tilt, drift), stored with the fit and used by fixes
+    positions = np.array([[x, y, 0.5] for x in (0.5, 1.5, 2.5) for y in (0.5, 1.0, 1.5, 2.0, 2.5)])
+    survey = _survey(room_c, positions, np.random.default_rng(22))
+    venue_id = room_c["venue"]["id"]
+    result = client.post(f"/v1/venues/{venue_id}/leds/calibrate", json={"survey": survey}, headers=keys.admin)
+    assert result.status_code == 200, result.text
+    assert all(led["model_error_rel"] == pytest.approx(0.05) for led in result.json()["leds"])
+    stored = client.get(f"/v1/venues/{venue_id}/leds", headers=keys.viewer).json()["leds"]
+    assert all(led["model_error_rel"] == pytest.approx(0.05) for led in stored)
+
+
+@pytest.mark.parametrize(
+    ("solver", "extra", "named"),
+    [
+        ("lsq", {"seed": 3}, "seed"),
+        ("immune", {"imu": {"pitch_deg": 2.0, "roll_deg": 0.0}}, "imu"),
+        ("trilateration", {"loss": "huber"}, "loss"),
+        ("immune", {"consensus": False}, "consensus"),
+    ],
+)
+def test_a_parameter_the_solver_cannot_honour_is_refused(
+    client: TestClient, keys: Keys, room_c: dict, solver: str, extra: dict, named: str
+) -> None:
+    body = {"measurements": _measure(room_c, (1.0, 2.0, 0.75), 3), "solver": solver, **extra}
+    problem = assert_problem(_fix(client, keys, room_c["venue"]["id"], body), 422)
+    assert named in problem["detail"] and solver in problem["detail"]
+
+
+def test_a_blocked_led_is_set_aside_and_named(client: TestClient, keys: Keys, room_c: dict) -> None:
+    # one corner LED reads 10 % of its power (someone stands under it) with the height known: the consensus
+    # sets it aside as blocked and the three others fix the position within its 95 % radius
+    truth = (1.0, 2.0, 0.75)
+    measurements = _measure(room_c, truth, 6)
+    measurements[2]["power"] *= 0.1
+    fix = _fix(
+        client, keys, room_c["venue"]["id"], {"measurements": measurements, "known_height_m": 0.75}
+    ).json()
+    assert fix["position"] is not None, fix["no_fix_reason"]
+    blocked = [led for led in fix["leds"] if not led["used"]]
+    assert [led["led_id"] for led in blocked] == [room_c["leds"][2]["id"]]
+    assert "blocked" in blocked[0]["rejected_reason"]
+    error = np.hypot(fix["position"]["x_m"] - truth[0], fix["position"]["y_m"] - truth[1])
+    assert error <= fix["uncertainty"]["accuracy_m"]

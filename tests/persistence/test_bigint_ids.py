@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from alembic.script import ScriptDirectory
 from sqlalchemy import BigInteger, Engine, Integer, inspect, select, text
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import DataError, DBAPIError
@@ -20,6 +21,9 @@ KEY_COLUMNS = sorted(
     for column in table.columns
     if column.primary_key or column.foreign_keys
 )
+
+#: the newest migration (the database the fixtures start from is at it)
+HEAD = ScriptDirectory.from_config(migrate.alembic_config("sqlite://")).get_current_head()
 
 
 def test_every_key_column_is_bigint_on_postgresql_and_rowid_integer_on_sqlite() -> None:
@@ -83,7 +87,7 @@ def test_upgrading_a_0001_database_keeps_its_rows_and_its_foreign_keys(database:
     migrate.downgrade(database.engine, "0001")
     _insert_rows_at_0001(database.engine)
     migrate.upgrade(database.engine)
-    assert migrate.current_revision(database.engine) == "0003"
+    assert migrate.current_revision(database.engine) == HEAD
     if database.backend == "postgresql":
         assert all(issubclass(t, BigInteger) for t in _database_key_types(database.engine).values())
     factory = make_session_factory(database.engine)
@@ -112,7 +116,7 @@ def test_downgrading_past_0002_refuses_ids_that_do_not_fit_32_bits(database: Dat
         session.commit()
     with pytest.raises((DataError, DBAPIError)):
         migrate.downgrade(database.engine, "0001")
-    assert migrate.current_revision(database.engine) == "0003"  # rolled back whole
+    assert migrate.current_revision(database.engine) == HEAD  # rolled back whole
     assert all(issubclass(t, BigInteger) for t in _database_key_types(database.engine).values())
     with session_scope(make_session_factory(database.engine)) as session:
         assert session.get(Venue, 2**40) is not None

@@ -37,11 +37,11 @@ def test_export_then_parse_gives_the_same_fields(x, y, z, beacon, label, power) 
 
 
 def test_errors_name_every_bad_line() -> None:
-    text = "x_m,y_m,z_m,diameter_m,beacon_value\n1,1,1,0.1,1\nx,1,1,0.1,2\n1,1,1,0.1,\n"
+    text = "x_m,y_m,z_m,diameter_m,beacon_value\n1,1,1,0.1,1\nx,1,1,0.1,2\n1,1,,0.1,3\n"
     with pytest.raises(InvalidInput) as caught:
         parse_led_csv(text, default_scheme="manchester")
     lines = [(e["line"], e["column"]) for e in caught.value.extra["errors"]]
-    assert lines == [(3, "x_m"), (4, "beacon_value")]
+    assert lines == [(3, "x_m"), (4, "z_m")]
 
 
 def test_blank_lines_and_bom_are_tolerated() -> None:
@@ -58,7 +58,7 @@ def test_columns_types_and_required_come_from_the_led_model() -> None:
         LED_FIELD_COLUMNS
     )
     assert led_csv.INT_COLUMNS == ("beacon_value", "cdma_code_index", "controller_id", "channel")
-    assert led_csv.REQUIRED == ("x_m", "y_m", "z_m", "diameter_m", "beacon_value")
+    assert led_csv.REQUIRED == ("x_m", "y_m", "z_m")
     header = leds_to_csv([]).strip()
     assert header == ",".join(LED_FIELD_COLUMNS)
 
@@ -95,9 +95,7 @@ def test_a_bare_cr_inside_the_header_line_ends_it_and_is_reported_on_line_1() ->
     """The header is cut at the CR: its tail is a data line, and the header lacks required columns."""
     with pytest.raises(InvalidInput) as caught:
         parse_led_csv("label,x_m,y_m\r,z_m,diameter_m,beacon_value\n1,1,2,0.1,4\n", default_scheme="tone")
-    assert caught.value.extra["errors"] == [
-        {"line": 1, "message": "missing required column(s) z_m, diameter_m, beacon_value"}
-    ]
+    assert caught.value.extra["errors"] == [{"line": 1, "message": "missing required column(s) z_m"}]
 
 
 @pytest.mark.parametrize("character", ["\x00", "\x01", "\x1b", "\x1f", "\x7f", "\x85", "\u2028", "\u202e"])
@@ -146,3 +144,25 @@ def test_an_unreadable_header_is_invalid_input_not_a_crash() -> None:
     """csv.Error while reading the header line (here a cell past the csv module's size limit)."""
     with pytest.raises(InvalidInput, match="line 1"):
         parse_led_csv('"' + "a" * 200_000 + '"\n1\n', default_scheme="manchester")
+
+
+def test_a_photodiode_only_led_round_trips_with_empty_beacon_cells() -> None:
+    led = Led(
+        label="PD", x_m=1.5, y_m=0.5, z_m=4.0, diameter_m=None, facing_x=0.0, facing_y=0.0, facing_z=-1.0,
+        beacon_scheme=None, beacon_value=None, tx_power_w=5.0, cdma_code_index=3, model_error_rel=0.025,
+    )  # fmt: skip
+    text = leds_to_csv([led])
+    row = dict(zip(*(line.split(",") for line in text.strip().splitlines()), strict=True))
+    assert (row["diameter_m"], row["beacon_scheme"], row["beacon_value"]) == ("", "", "")
+    [(_, fields)] = parse_led_csv(text, default_scheme="tone")
+    # both beacon cells empty: no beacon (the venue's default scheme is not applied to nothing)
+    assert fields["beacon"] is None and "diameter_m" not in fields
+    assert (fields["tx_power_w"], fields["cdma_code_index"], fields["model_error_rel"]) == (5.0, 3, 0.025)
+
+
+def test_a_beacon_scheme_without_a_value_is_an_error() -> None:
+    text = "x_m,y_m,z_m,beacon_scheme,beacon_value,tx_power_w\n1,1,2,tone,,5\n1,1,2,,,5\n"
+    with pytest.raises(InvalidInput) as caught:
+        parse_led_csv(text, default_scheme="manchester")
+    [error] = caught.value.extra["errors"]
+    assert (error["line"], error["column"]) == (2, "beacon_value") and "beacon_scheme" in error["message"]

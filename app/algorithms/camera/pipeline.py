@@ -66,6 +66,10 @@ DECODER_SCHEMES: dict[Decoder, tuple[str, ...]] = {
 }
 #: clockwise rotations (deg) from the sensor image to an uploaded image that :func:`prepare_frame` undoes
 ROTATIONS_DEG = (0, 90, 180, 270)
+#: the decoders that read a lamp by fitting the venue's beacons (a codebook) rather than reading any id
+CODEBOOK_DECODERS: tuple[Decoder, ...] = ("robust", "fft")
+#: why a codebook decoder reads nothing in a venue none of whose LEDs sends a camera beacon
+NO_CAMERA_BEACON_REASON = "no LED of this venue sends a camera beacon (its LEDs serve photodiode fixes only)"
 
 CUT_BY_EDGE_REASON = "lamp cut by the image border: its centre and diameter are unreliable"
 #: a lamp whose bounding box comes this close (px) to the frame edge counts as cut by it
@@ -393,7 +397,8 @@ def check_decoder_reads_venue(decoder: Decoder, leds: Sequence[MapLed]) -> None:
         Naming the schemes the decoder reads and those the venue uses.
     """
     readable = DECODER_SCHEMES[decoder]
-    venue_schemes = sorted({led.beacon_scheme for led in leds})
+    # LEDs without a camera beacon (photodiode-only) send nothing a decoder could read
+    venue_schemes = sorted({beacon[0] for led in leds if (beacon := led.beacon) is not None})
     if venue_schemes and not set(venue_schemes) & set(readable):
         raise MeasurementRejected(
             f"the {decoder} decoder reads only {', '.join(readable)} beacons, but this venue's LEDs use "
@@ -402,10 +407,19 @@ def check_decoder_reads_venue(decoder: Decoder, leds: Sequence[MapLed]) -> None:
 
 
 def map_led_problem(led: MapLed) -> str | None:
-    """Why a map LED cannot be solved from by a camera (a non-finite position, a diameter that is not a
-    finite number > 0), or None. Such an LED still names a decoded lamp; it is reported, not used."""
+    """Why a map LED cannot be solved from by a camera (a non-finite position, no diameter, a diameter that
+    is not a finite number > 0), or None. Such an LED still names a decoded lamp; it is reported, not used.
+
+    (An LED without a camera beacon is never matched to a lamp at all: :func:`detect_and_match` leaves
+    it out of the codebook.)
+    """
     if not all(math.isfinite(float(v)) for v in (led.x_m, led.y_m, led.z_m)):
         return f"LED {led.id} in the map has a position that is not finite: it cannot be solved from"
+    if led.diameter_m is None:
+        return (
+            f"LED {led.id} has no diameter_m: its lamp is named but cannot be solved from (the lampshade's "
+            "size is the camera's range cue); set the LED's diameter_m"
+        )
     if not (math.isfinite(float(led.diameter_m)) and led.diameter_m > 0):
         return f"LED {led.id} in the map has an unusable diameter ({led.diameter_m!r} m): it cannot be solved from"
     return None
@@ -470,12 +484,13 @@ def detect_and_match(
     row_time_s, exposure_s : float
         Rolling-shutter row time and exposure, seconds (exposure None: unknown).
     leds : sequence of MapLed
-        The venue's LED map; its beacons are the decoder's codebook.
+        The venue's LED map; its beacons are the decoder's codebook (LEDs without a beacon are left out:
+        no lamp is ever matched to them).
     decoder, centre
         Beacon decoder; LED centre (region centroid, or Paper B eq. 1's circularity-weighted centre).
     """
     timings: dict[str, float] = {}
-    by_beacon = {led.beacon: led for led in leds}
+    by_beacon = {beacon: led for led in leds if (beacon := led.beacon) is not None}
     codebook = list(by_beacon)
     start = time.perf_counter()
     detection = detect_lamps(grey, max_dark_rows=longest_dark_rows(codebook, row_time_s))
@@ -483,10 +498,15 @@ def detect_and_match(
     timings["detect_ms"] = (time.perf_counter() - start) * 1000.0
 
     start = time.perf_counter()
-    readings = [
-        decode_blob(blob, decoder, row_time_s=row_time_s, exposure_s=exposure_s, codebook=codebook)
-        for blob in blobs
-    ]
+    if codebook or decoder not in CODEBOOK_DECODERS:
+        readings = [
+            decode_blob(blob, decoder, row_time_s=row_time_s, exposure_s=exposure_s, codebook=codebook)
+            for blob in blobs
+        ]
+    else:  # no LED sends a camera beacon (none at all, or photodiode-only ones): nothing to match against
+        nothing = BeaconReading(scheme=DECODER_SCHEMES[decoder][0], value=None, confidence=0.0,
+                                reason=NO_CAMERA_BEACON_REASON)  # fmt: skip
+        readings = [nothing] * len(blobs)
     timings["beacon_decode_ms"] = (time.perf_counter() - start) * 1000.0
 
     observed: list[ObservedLed] = []
@@ -526,6 +546,7 @@ def detect_and_match(
             observed.append(dataclasses.replace(entry, rejected_reason=reason))
             continue
         observed.append(entry)
+        assert led.diameter_m is not None  # map_led_problem refused an LED without one
         observation = LedObservation(
             led_id=led.id, u_px=float(u), v_px=float(v), diameter_px=float(blob.diameter_px),
             position_world_m=led.position_m, diameter_m=led.diameter_m,
@@ -637,6 +658,8 @@ def lamp_size_ratio(
     ratios = []
     for led_id in used:
         led = by_id[led_id]
+        if led.diameter_m is None:  # never a candidate (map_led_problem); kept for the type checker
+            continue
         _, observation, _ = matched.candidates[led_id]
         # the lampshade's rim: a horizontal circle of diameter_m around the LED (docs/physics.md §3.2)
         rim = led.position_m + 0.5 * led.diameter_m * np.stack(

@@ -183,3 +183,35 @@ def calibrated_leds(
         )
         for led, k, m in zip(leds, result.gain_k, result.order_m)
     )
+
+
+#: the smallest model error a calibration states (fraction): what a survey with a level receiver cannot see —
+#: a robot's or phone's unknown tilt of ±5° changes cos ψ by ~5 % at 45° incidence, LEDs drift and age
+#: between surveys — and the low end of the 5–40 % misfit of real calibrated RSS logs (issue 11)
+MIN_MODEL_ERROR_REL = 0.05
+
+
+def model_error_rel(
+    relative_rms: ArrayLike, points_used: ArrayLike, floor: float = MIN_MODEL_ERROR_REL
+) -> FloatArray:
+    """Each LED's relative model error ε from its calibration fit, shape (L,); NaN with ≤ 2 points.
+
+    The photodiode solvers weigh an LED with σ² = σ_noise² + (ε·P)² (docs/physics.md §2). The fit's relative
+    residual (P_fit − P)/P has RMS ``relative_rms`` over n points with two fitted parameters (K, m), so the
+    misfit σ is relative_rms·√(n / (n − 2)) (it includes the survey's own noise); ε is that, but at least
+    ``floor`` (:data:`MIN_MODEL_ERROR_REL`): on the realistic benchmark a survey-only ε of 0.8–5.7 % weighted
+    the LEDs so unevenly that a tilted robot's fixes were 2× worse than equal weights (24 vs 11 cm RMS).
+
+    Parameters
+    ----------
+    relative_rms : array of shape (L,)
+        :attr:`CalibrationResult.relative_rms`.
+    points_used : array of shape (L,)
+        :attr:`CalibrationResult.points_used`.
+    """
+    rms = np.asarray(relative_rms, dtype=float)
+    n = np.asarray(points_used, dtype=float)
+    out = np.full(rms.shape, np.nan)
+    enough = n > 2
+    out[enough] = np.maximum(rms[enough] * np.sqrt(n[enough] / (n[enough] - 2.0)), floor)
+    return out

@@ -38,7 +38,7 @@ from app.algorithms.photodiode.channel import LedEmitter, Receiver, lambertian_o
 from app.algorithms.photodiode.crlb import position_crlb
 from app.algorithms.photodiode.results import RssSolverResult
 from app.algorithms.photodiode.solve_immune import solve_immune
-from app.algorithms.photodiode.solve_lsq import solve_lsq
+from app.algorithms.photodiode.solve_lsq import LsqParams, solve_lsq
 from app.algorithms.photodiode.solve_trilateration import solve_trilateration
 from app.algorithms.venue import MapLed, VenueSnapshot
 
@@ -78,7 +78,8 @@ class PdOptions:
 
     ``known_height_m`` makes it a 2-D fix; ``max_height_m`` is the height prior (default
     :data:`DEFAULT_MAX_RECEIVER_HEIGHT_M`); pitch/roll tilt the receiver normal (default: facing up);
-    ``seed`` makes the immune algorithm reproducible.
+    ``seed`` makes the immune algorithm reproducible; ``loss`` and ``consensus`` tune ``lsq``. A solver
+    refuses (:func:`check_solver_options`) what it cannot honour rather than ignore it.
     """
 
     receiver: Receiver = field(default_factory=Receiver)
@@ -88,6 +89,10 @@ class PdOptions:
     pitch_deg: float | None = None
     roll_deg: float | None = None
     seed: int | None = None
+    #: lsq only: the loss of each fit ("linear" = least squares; "huber", "soft_l1", "cauchy", "arctan")
+    loss: str = "linear"
+    #: lsq only: set aside blocked or inconsistent LEDs by consensus over LED subsets
+    consensus: bool = True
 
 
 def order_of(led: MapLed) -> float:
@@ -148,6 +153,33 @@ def emitter_for(led: MapLed) -> LedEmitter:
     return emitter
 
 
+def check_solver_options(options: PdOptions) -> None:
+    """Refuse a parameter the chosen solver cannot honour (it would otherwise be silently ignored).
+
+    ``immune`` (Paper C) and ``trilateration`` model a horizontal receiver and plain least squares:
+    neither takes a receiver tilt, a robust loss or the consensus switch; ``seed`` is the immune
+    algorithm's alone.
+
+    Raises
+    ------
+    MeasurementRejected
+        Naming the parameter and the solver that would ignore it.
+    """
+    solver = options.solver
+    refused = []
+    if solver != "lsq":
+        if options.pitch_deg is not None or options.roll_deg is not None:
+            refused.append("imu (a tilted receiver: only lsq models it)")
+        if options.loss != "linear":
+            refused.append(f"loss {options.loss!r} (only lsq takes a robust loss)")
+        if not options.consensus:
+            refused.append("consensus false (only lsq runs a consensus)")
+    if solver != "immune" and options.seed is not None:
+        refused.append("seed (only the immune algorithm is random)")
+    if refused:
+        raise MeasurementRejected(f"the {solver} solver cannot honour: {'; '.join(refused)}")
+
+
 def run_pd_solver(
     solver: PdSolver,
     powers: FloatArray,
@@ -160,16 +192,29 @@ def run_pd_solver(
     room_size_m: tuple[float, float, float],
     z_range_m: tuple[float, float] | None,
     seed: int | None = None,
+    model_error_rel: FloatArray | None = None,
+    lsq_params: LsqParams | None = None,
 ) -> RssSolverResult:
-    """One solver on one set of powers, shape (L,) (benchmarks call this too, so they time what the service runs)."""
+    """One solver on one set of powers, shape (L,) (benchmarks call this too, so they time what the service runs).
+
+    ``model_error_rel`` (L,) and ``lsq_params`` are used by ``lsq`` only (the baselines weigh every LED
+    alike); ``height_m`` is honoured by every solver.
+    """
     if solver == "lsq":
-        return solve_lsq(powers, list(emitters), receiver, sigmas=sigmas, height_m=height_m,
-                         R_world_device=R_world_device, room_size_m=room_size_m, z_range_m=z_range_m)  # fmt: skip
+        return solve_lsq(powers, list(emitters), receiver, sigmas=sigmas, model_error_rel=model_error_rel,
+                         height_m=height_m, R_world_device=R_world_device, room_size_m=room_size_m,
+                         z_range_m=z_range_m, params=lsq_params or LsqParams())  # fmt: skip
     if solver == "trilateration":
         return solve_trilateration(powers, list(emitters), receiver, height_m=height_m, z_range_m=z_range_m)
     rng = np.random.default_rng(seed)
     return solve_immune(
-        powers, list(emitters), receiver, room_size_m=room_size_m, rng=rng, z_range_m=z_range_m
+        powers,
+        list(emitters),
+        receiver,
+        room_size_m=room_size_m,
+        rng=rng,
+        z_range_m=z_range_m,
+        height_m=height_m,
     )
 
 
@@ -270,6 +315,7 @@ def locate_from_powers(
     timings: dict[str, float] = {}
     if options.known_height_m is not None and not 0 <= options.known_height_m < venue.size_z_m:
         raise MeasurementRejected(f"known_height_m must lie within the venue's height 0–{venue.size_z_m} m")
+    check_solver_options(options)
     start = time.perf_counter()
     sigmas: FloatArray | None
     if stream is not None:
@@ -295,6 +341,13 @@ def locate_from_powers(
     if unusable:
         powers = powers[usable]
         sigmas = None if sigmas is None else sigmas[usable]
+    # each LED's model error ε (calibrated, else the venue's default): σ² = σ_noise² + (ε·P)²
+    model_error = np.array([venue.model_error_rel_of(leds[i]) for i in usable])
+    notes: list[str] = []
+    if options.solver != "lsq" and sigmas is not None:
+        notes.append(
+            f"the {options.solver} solver weighs every LED alike: the measurement sigmas were not used"
+        )
 
     R_world_device = None
     if options.pitch_deg is not None or options.roll_deg is not None:
@@ -307,11 +360,12 @@ def locate_from_powers(
     result = run_pd_solver(
         options.solver, powers, emitters, options.receiver, sigmas=sigmas, height_m=options.known_height_m,
         R_world_device=R_world_device, room_size_m=venue.size_m, z_range_m=(0.0, z_high), seed=options.seed,
+        model_error_rel=model_error, lsq_params=LsqParams(loss=options.loss, consensus=options.consensus),
     )  # fmt: skip
     timings["solve_ms"] = (time.perf_counter() - start) * 1000
 
-    crlb_m = None
-    if result.success and result.position_m is not None and sigmas is not None:
+    crlb_m = result.crlb_m
+    if crlb_m is None and result.success and result.position_m is not None and sigmas is not None:
         bound = position_crlb(result.position_m, emitters, options.receiver, sigmas,
                               known_height=options.known_height_m is not None,
                               R_world_device=R_world_device)  # fmt: skip
@@ -328,7 +382,7 @@ def locate_from_powers(
     return make_fix(
         venue, modality="pd", method=result.method, success=result.success, reason=reason,
         position_m=result.position_m, covariance_m2=result.covariance_m2, crlb_m=crlb_m, residual=result.residual,
-        leds=observed, timings_ms=timings,
+        leds=observed, timings_ms=timings, notes=notes, candidates_m=result.candidates_m,
     )  # fmt: skip
 
 

@@ -37,6 +37,9 @@ class RssSolverResult:
     function_evaluations: int = 0  #: model evaluations (immune: individuals evaluated)
     set_aside: dict[int, str] = field(default_factory=dict)  #: LED index → why it was not used
     crlb_m: float | None = None  #: RMS position bound sqrt(tr CRLB) at the fix, when sigmas are known
+    #: a no-fix's candidate positions, each (3,): both answers of an ambiguous geometry, or the pinned
+    #: minimum of a fix outside the venue
+    candidates_m: list[FloatArray] = field(default_factory=list)
 
 
 @dataclass(frozen=True)

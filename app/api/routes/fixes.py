@@ -105,7 +105,8 @@ def pd_fix(venue_id: DbId, body: PdFixRequest, session: SessionDep, _key: Device
     options = PdOptions(
         receiver=receiver, solver=body.solver, known_height_m=body.known_height_m, max_height_m=body.max_height_m,
         pitch_deg=None if body.imu is None else body.imu.pitch_deg,
-        roll_deg=None if body.imu is None else body.imu.roll_deg, seed=body.seed,
+        roll_deg=None if body.imu is None else body.imu.roll_deg, seed=body.seed, loss=body.loss,
+        consensus=body.consensus,
     )  # fmt: skip
     params = pd_fixes.PdFixParams(
         readings=readings, stream=stream, options=options, device_id=body.device_id, timestamp=body.timestamp

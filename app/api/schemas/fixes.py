@@ -31,7 +31,14 @@ class Position(BaseModel):
 
 class Uncertainty(BaseModel):
     covariance_m2: list[list[float]] | None = Field(
-        None, description="3x3 covariance of (x, y, z) in the venue frame (m²)."
+        None,
+        description=(
+            "3x3 covariance of (x, y, z) in the venue frame (m²): the measurement noise a tracking filter should "
+            "weigh this fix with. Photodiode lsq: (JᵀWJ)⁻¹ at the fix with W = diag(1/σᵢ²), σᵢ² = σ_noise,ᵢ² + "
+            "(εᵢ·Pᵢ)² (εᵢ the LED's model error), multiplied by the reduced χ² when the LEDs scatter more than σ "
+            "says; camera pose: the Gauss–Newton covariance of the pose fit with the pixel, map and lamp-size σ. "
+            "A known height leaves z's row and column zero."
+        ),
     )
     accuracy_m: float | None = Field(
         None,

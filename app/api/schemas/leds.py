@@ -20,6 +20,7 @@ from app.services.beacons import (
     BeaconScheme,
     check_beacon_value,
 )
+from app.services.leds import PD_PARAMETER_FIELDS, usability_problem
 
 #: largest CDMA code index an LED may carry (codes of up to 4096 chips)
 MAX_CDMA_CODE_INDEX = 4095
@@ -58,7 +59,26 @@ Label = Annotated[str, Field(max_length=100, description="Free name, e.g. 'LED 5
 XMetres = Annotated[float, Field(description="Venue-frame x of the lampshade centre (m).")]
 YMetres = Annotated[float, Field(description="Venue-frame y of the lampshade centre (m).")]
 ZMetres = Annotated[float, Field(description="Venue-frame height of the lampshade centre (m).")]
-Diameter = Annotated[float, Field(gt=0, le=5, description="Lampshade (emitting disc) diameter (m).")]
+Diameter = Annotated[
+    float,
+    Field(
+        gt=0,
+        le=5,
+        description=(
+            "Lampshade (emitting disc) diameter (m). Null: unknown; a camera fix still names the LED's lamp "
+            "but does not solve from it (a photodiode-only LED needs none)."
+        ),
+    ),
+]
+CameraBeacon = Annotated[
+    Beacon,
+    Field(
+        description=(
+            "The camera beacon the LED transmits. Null: none, the LED serves photodiode fixes only (it then "
+            "needs tx_power_w, calibrated_gain or cdma_code_index)."
+        )
+    ),
+]
 Facing = Annotated[
     UnitVector3,
     Field(
@@ -75,6 +95,18 @@ CalibratedGain = Annotated[
 ]
 CalibratedOrder = Annotated[float, Field(gt=0, le=200, description="Calibrated Lambertian m.")]
 CdmaCodeIndex = Annotated[int, Field(ge=0, le=MAX_CDMA_CODE_INDEX)]
+MODEL_ERROR_DESCRIPTION = (
+    "1-σ relative photodiode model error ε: σ² = σ_noise² + (ε·P)²; set by POST /leds/calibrate; "
+    "null uses the venue's pd_model_error_rel."
+)
+ModelError = Annotated[
+    float,
+    Field(
+        ge=0,
+        le=1,
+        description=MODEL_ERROR_DESCRIPTION,
+    ),
+]
 Channel = Annotated[int, Field(ge=0, le=MAX_CHANNEL)]
 
 
@@ -90,6 +122,8 @@ def _given(*names: str) -> dict[str, Any]:
 
 #: JSON Schema of :func:`_one_lambertian_spec`: not both a Lambertian order and a half-power angle
 _ONE_LAMBERTIAN_SPEC = {"not": _given("lambertian_order", "half_power_angle_deg")}
+#: JSON Schema of :func:`~app.services.leds.usability_problem`: a beacon or a photodiode parameter
+_USABLE = {"anyOf": [_given(name) for name in ("beacon", *PD_PARAMETER_FIELDS)]}
 
 
 class LedCreate(InputModel):
@@ -97,15 +131,16 @@ class LedCreate(InputModel):
     x_m: XMetres
     y_m: YMetres
     z_m: ZMetres
-    diameter_m: Diameter
+    diameter_m: Diameter | None = None
     facing: Facing = Field(default_factory=lambda: [0.0, 0.0, -1.0])
-    beacon: Beacon
+    beacon: CameraBeacon | None = None
     tx_power_w: TxPower | None = None
     lambertian_order: LambertianOrder | None = None
     half_power_angle_deg: HalfPowerAngle | None = None
     calibrated_gain: CalibratedGain | None = None
     calibrated_order: CalibratedOrder | None = None
     cdma_code_index: CdmaCodeIndex | None = None
+    model_error_rel: ModelError | None = None
     controller_id: RecordId | None = None
     channel: Channel | None = None
 
@@ -114,24 +149,28 @@ class LedCreate(InputModel):
         _one_lambertian_spec(self.lambertian_order, self.half_power_angle_deg)
         if self.channel is not None and self.controller_id is None:
             raise ValueError("channel needs a controller_id")
+        problem = usability_problem(self.model_dump(include={"beacon", *PD_PARAMETER_FIELDS}))
+        if problem is not None:
+            raise ValueError(f"an LED {problem}")
         return self
 
     @classmethod
     def publish_rules(cls, schema: dict[str, Any]) -> None:
-        """The two cross-field rules above, as JSON Schema."""
+        """The three cross-field rules above, as JSON Schema."""
         channel_without_controller = {**_given("channel"), "not": _given("controller_id")}
-        schema["allOf"] = [_ONE_LAMBERTIAN_SPEC, {"not": channel_without_controller}]
+        schema["allOf"] = [_ONE_LAMBERTIAN_SPEC, {"not": channel_without_controller}, _USABLE]
 
 
 class LedUpdate(UpdateModel):
     """Partial update; fields left out keep their value, an explicit null clears an optional one.
 
-    (Whether a channel has its controller is checked on the merged LED, by the service.)
+    (Whether a channel has its controller, and whether the LED keeps a beacon or a photodiode parameter
+    — ``"beacon": null`` removes its camera beacon — are checked on the merged LED, by the service.)
     """
 
     NULLABLE = frozenset(
-        {"tx_power_w", "lambertian_order", "half_power_angle_deg", "calibrated_gain", "calibrated_order",
-         "cdma_code_index", "controller_id", "channel"}
+        {"diameter_m", "beacon", "tx_power_w", "lambertian_order", "half_power_angle_deg", "calibrated_gain",
+         "calibrated_order", "cdma_code_index", "model_error_rel", "controller_id", "channel"}
     )  # fmt: skip
 
     label: Label | None = None
@@ -140,13 +179,14 @@ class LedUpdate(UpdateModel):
     z_m: ZMetres | None = None
     diameter_m: Diameter | None = None
     facing: Facing | None = None
-    beacon: Beacon | None = None
+    beacon: CameraBeacon | None = None
     tx_power_w: TxPower | None = None
     lambertian_order: LambertianOrder | None = None
     half_power_angle_deg: HalfPowerAngle | None = None
     calibrated_gain: CalibratedGain | None = None
     calibrated_order: CalibratedOrder | None = None
     cdma_code_index: CdmaCodeIndex | None = None
+    model_error_rel: ModelError | None = None
     controller_id: RecordId | None = None
     channel: Channel | None = None
 
@@ -167,15 +207,16 @@ class LedRead(ReadModel):
     x_m: float
     y_m: float
     z_m: float
-    diameter_m: float
+    diameter_m: float | None = Field(description="Lampshade diameter (m); null: unknown.")
     facing: list[float]
-    beacon: Beacon
+    beacon: Beacon | None = Field(description="The camera beacon; null: none (a photodiode-only LED).")
     tx_power_w: float | None
     lambertian_order: float | None
     half_power_angle_deg: float | None
     calibrated_gain: float | None
     calibrated_order: float | None
     cdma_code_index: int | None
+    model_error_rel: float | None = Field(description=MODEL_ERROR_DESCRIPTION)
     controller_id: int | None
     channel: int | None
     created_at: datetime

@@ -165,7 +165,25 @@ class PdFixRequest(InputModel):
     )
     imu: PdAttitude | None = Field(None, description="Receiver tilt; default: facing straight up.")
     seed: int | None = Field(
-        None, ge=0, le=MAX_DB_ID, description="Random seed of the immune algorithm (reproducible runs)."
+        None,
+        ge=0,
+        le=MAX_DB_ID,
+        description="Random seed of the immune algorithm (reproducible runs); immune only.",
+    )
+    loss: Literal["linear", "huber", "soft_l1", "cauchy", "arctan"] = Field(
+        "linear",
+        description=(
+            "lsq only: the loss of each fit — linear (least squares, default) or a robust loss that down-weights "
+            "large residuals (scipy.optimize.least_squares). Blocked LEDs are handled by the consensus either way."
+        ),
+    )
+    consensus: bool = Field(
+        True,
+        description=(
+            "lsq only: when the LEDs disagree with the model (χ² test with σ² = σ_noise² + (ε·P)²), set aside the "
+            "fewest LEDs (down to 2 with a known height, 3 without) that make the rest agree — blocked or shadowed "
+            "LEDs read below the model; answer 'ambiguous' with both candidates when two subsets fit equally."
+        ),
     )
     device_id: str | None = Field(None, max_length=200)
     timestamp: datetime | None = None
@@ -211,6 +229,13 @@ class LedCalibrationRead(ReadModel):
     order_m: float | None = Field(None, description="Lambertian order m.")
     rms_residual: float | None = Field(None, description="RMS of fitted − measured power (survey unit).")
     relative_rms: float | None = Field(None, description="RMS of (fitted − measured) / measured.")
+    model_error_rel: float | None = Field(
+        None,
+        description=(
+            "The LED's model error ε stored with the fit: relative_rms × √(n / (n − 2)) for n points, at most 1. "
+            "Photodiode fixes weigh the LED with σ² = σ_noise² + (ε·P)²."
+        ),
+    )
     points_used: int = Field(description="Survey points that saw this LED.")
 
 

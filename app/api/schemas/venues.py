@@ -66,6 +66,19 @@ LampSizeBias = Annotated[
     ),
 ]
 
+PdModelError = Annotated[
+    float,
+    Field(
+        ge=0,
+        le=1,
+        description=(
+            "Photodiode model-error fraction ε of the LEDs that state none (their model_error_rel is null; "
+            "default 0.1): the 1-σ of measured/model − 1 that the noise does not explain, so a reading's "
+            "σ² = σ_noise² + (ε·P)². Calibration (POST /leds/calibrate) measures it per LED."
+        ),
+    ),
+]
+
 
 class VenueCreate(InputModel):
     name: RecordName = Field(examples=["Paper A room"])
@@ -78,6 +91,7 @@ class VenueCreate(InputModel):
     map_sigma_m: MapSigma = 0.01
     lamp_size_sigma_rel: LampSizeSigma = 0.1
     lamp_size_bias: LampSizeBias = 0.0
+    pd_model_error_rel: PdModelError = 0.1
 
 
 class VenueUpdate(UpdateModel):
@@ -91,6 +105,7 @@ class VenueUpdate(UpdateModel):
     map_sigma_m: MapSigma | None = None
     lamp_size_sigma_rel: LampSizeSigma | None = None
     lamp_size_bias: LampSizeBias | None = None
+    pd_model_error_rel: PdModelError | None = None
 
 
 class VenueRead(ReadModel):
@@ -105,6 +120,7 @@ class VenueRead(ReadModel):
     map_sigma_m: float
     lamp_size_sigma_rel: float
     lamp_size_bias: float
+    pd_model_error_rel: float
     map_version: int = Field(description="Bumped by every change to the venue's LEDs or paths.")
     led_count: int
     created_at: datetime

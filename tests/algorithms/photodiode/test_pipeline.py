@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -16,7 +18,10 @@ from app.algorithms.photodiode.pipeline import (
 from app.simulation.photodiode import paper_c_receiver, simulate_cdma_stream, simulate_powers
 from app.simulation.scenes import paper_c_room, scene_snapshot
 
-VENUE = scene_snapshot(paper_c_room())
+#: the readings below are simulated from the exact Lambertian model, so the venue states no model error
+#: (with the default ε = 10 %, the rectangle's mirror twin pinned on the 2.5 m height prior fits within
+#: Δχ² 2.5 and the answer is, honestly, "ambiguous": test_model_error_widens_the_fix covers that case)
+VENUE = dataclasses.replace(scene_snapshot(paper_c_room()), pd_model_error_rel=0.0)
 EMITTERS = tuple(emitter_for(led) for led in VENUE.leds)
 RECEIVER = paper_c_receiver()
 TRUTH = np.array([1.0, 2.0, 0.8])
@@ -88,3 +93,19 @@ def test_refusals() -> None:
         )
     with pytest.raises(MeasurementRejected, match="known_height_m"):
         locate_from_powers(VENUE, PdOptions(known_height_m=9.0), readings=_readings(6))
+
+
+def test_model_error_widens_the_fix() -> None:
+    # the same readings against a venue that states a 10 % model error: the fit is weighted by
+    # σ² = σ_noise² + (0.1·P)², so the rectangle's twin at the height prior's edge is within reach and the
+    # answer is "ambiguous" with both candidates (the truth among them); with a known height the 2-D fix is
+    # made, and its accuracy is wider than with the exact model (the stated error is in the covariance)
+    loose = dataclasses.replace(VENUE, pd_model_error_rel=0.1)
+    fix = locate_from_powers(loose, PdOptions(receiver=RECEIVER), readings=_readings(3))
+    assert not fix.success and "ambiguous" in (fix.no_fix_reason or "")
+    assert min(np.linalg.norm(np.asarray(c) - TRUTH) for c in fix.candidates_m) < 0.02
+    exact = locate_from_powers(VENUE, PdOptions(receiver=RECEIVER, known_height_m=0.8), readings=_readings(3))
+    wide = locate_from_powers(loose, PdOptions(receiver=RECEIVER, known_height_m=0.8), readings=_readings(3))
+    assert exact.success and wide.success
+    assert wide.accuracy_m > 5 * exact.accuracy_m  # 10 % model error against 50 dB (0.3 %) noise
+    assert np.linalg.norm(np.asarray(wide.position_m)[:2] - TRUTH[:2]) < wide.accuracy_m

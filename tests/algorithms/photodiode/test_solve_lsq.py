@@ -146,50 +146,38 @@ def test_blocked_led_among_five_is_set_aside(blocked):
     s = simulate_powers(truth, leds, rx, rng, snr_db=40.0, blocked_led=blocked, blocked_fraction=0.3)
     fix = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM)
     assert fix.success, fix.reason
-    assert list(fix.set_aside) == [blocked] and "inconsistent" in fix.set_aside[blocked]
+    assert list(fix.set_aside) == [blocked] and "blocked or shadowed" in fix.set_aside[blocked]
     assert np.linalg.norm(fix.position_m - truth) < 4 * fix.crlb_m  # clean 4-LED fix, within 4× its bound
     assert clean[blocked] > 0
 
 
-def test_reflection_bias_set_aside_with_robust_loss_available():
+def test_reflected_light_is_model_error_not_a_blocked_led():
+    # +25 % on one LED at 1 % noise, with the 5 % model error a calibrated venue states at least. A blocked
+    # LED only loses light; one reading *above* the model is model error: it is never set aside, the fit
+    # keeps it and widens its covariance by the misfit (Birge ratio), so the truth stays inside the reported
+    # 95 % radius
+    from app.algorithms.fix import horizontal_radius_95_m
+    from app.algorithms.photodiode.solve_lsq import LsqParams
+
     rng = np.random.default_rng(4)
     leds, rx = five_leds(), paper_c_receiver()
     truth = np.array([2.1, 2.2, 0.6])
-    s = simulate_powers(truth, leds, rx, rng, snr_db=40.0, reflection_led=1, reflection_bias=0.25)
-    fix = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM)
-    assert fix.success and list(fix.set_aside) == [1]
-    # a reflection on the centre LED: setting it aside leaves the rectangle, whose twin is then reported
+    for reflected in (1, 4):
+        s = simulate_powers(truth, leds, rx, rng, snr_db=40.0, reflection_led=reflected, reflection_bias=0.25)
+        fix = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], model_error_rel=[0.05] * 5, room_size_m=ROOM,
+                        z_range_m=PRIOR)  # fmt: skip
+        assert fix.success and not fix.set_aside, fix.reason
+        error = np.linalg.norm(fix.position_m[:2] - truth[:2])
+        assert error <= horizontal_radius_95_m(fix.covariance_m2)
+    # a robust loss down-weights the odd LED: closer than plain least squares on the same powers
     s = simulate_powers(truth, leds, rx, rng, snr_db=40.0, reflection_led=4, reflection_bias=0.25)
-    fix = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM)
-    assert not fix.success and "ambiguous" in fix.reason and 4 in fix.set_aside
-    fix = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM, z_range_m=PRIOR)
-    assert fix.success and list(fix.set_aside) == [4]
-    from app.algorithms.photodiode.solve_lsq import LsqParams
-
-    robust = solve_lsq(
-        s.measured[0],
-        leds,
-        rx,
-        sigmas=s.sigmas[0],
-        room_size_m=ROOM,
-        params=LsqParams(loss="soft_l1", consensus=False),
-        z_range_m=PRIOR,
-    )
-    assert robust.success and not robust.set_aside
-    plain = solve_lsq(
-        s.measured[0],
-        leds,
-        rx,
-        sigmas=s.sigmas[0],
-        room_size_m=ROOM,
-        z_range_m=PRIOR,
-        params=LsqParams(consensus=False, max_reduced_chi2=1e9),
-    )
+    robust = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM, z_range_m=PRIOR,
+                       params=LsqParams(loss="soft_l1"))  # fmt: skip
+    plain = solve_lsq(s.measured[0], leds, rx, sigmas=s.sigmas[0], room_size_m=ROOM, z_range_m=PRIOR,
+                      params=LsqParams(max_reduced_chi2=1e9))  # fmt: skip
     err, err_plain = (np.linalg.norm(f.position_m - truth) for f in (robust, plain))
-    print(
-        f"+25 % reflection on the centre LED, no consensus: soft_l1 {err * 100:.2f} cm, plain {err_plain * 100:.2f} cm"
-    )
-    # measured 9.5 vs 22.5 cm: the robust loss down-weights but does not remove the outlier (consensus does)
+    print(f"+25 % reflection on the centre LED: soft_l1 {err * 100:.2f} cm, plain {err_plain * 100:.2f} cm")
+    # measured 9.5 vs 22.5 cm before model-error weighting; the robust loss must stay clearly better
     assert err < 0.6 * err_plain
 
 
