@@ -275,6 +275,28 @@ def bench_pd(
     pd.run(config if scene != "realistic" else None, out, realistic=realistic if scene != "paper-c" else None)
 
 
+@bench_app.command("stream")
+def bench_stream(
+    smoke: Annotated[bool, typer.Option("--smoke", help="A tiny run (CI smoke test).")] = False,
+    devices: Annotated[int, typer.Option(help="Simulated devices streaming photodiode fixes.")] = 200,
+    rate_hz: Annotated[float, typer.Option(help="Fixes per second per device.")] = 10.0,
+    duration_s: Annotated[float, typer.Option(help="Seconds of streaming.")] = 10.0,
+    dashboards: Annotated[int, typer.Option(help="Dashboards watching the venue.")] = 10,
+    out: Annotated[Path, typer.Option(help="JSON output file.")] = Path("bench-results/stream.json"),
+) -> None:
+    """Live positioning: device streams and dashboards under load, and the tracking gain on a moving robot."""
+    from app.bench import stream
+
+    config = (
+        stream.STREAM_SMOKE
+        if smoke
+        else stream.StreamBenchConfig(
+            devices=devices, rate_hz=rate_hz, duration_s=duration_s, dashboards=dashboards
+        )
+    )
+    stream.run(config, out, out.parent / "work")
+
+
 @bench_app.command("report")
 def bench_report(
     results: Annotated[

@@ -31,6 +31,13 @@ class Settings(BaseSettings):
         ),
     )
     database_echo: bool = False
+    broker_url: str = Field(
+        "memory://",
+        description=(
+            "Where location updates fan out to watchers: memory:// (in this process, the embedded default) or "
+            "redis://host:6379/0 (Redis pub/sub and a capped stream per venue: several workers or replicas)."
+        ),
+    )
 
     # --- database fault bounds (a request facing a slow or absent database answers 503 within these) ---
     # Applied by app.persistence.session.make_engine (DatabaseTimeouts.from_settings). With the defaults

@@ -16,6 +16,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from sqlalchemy.exc import OperationalError, ProgrammingError
 
 from app import __version__
+from app.api import dashboard
 from app.api.auth_gate import AuthGateMiddleware
 from app.api.middleware import BodyDeadlineMiddleware, BodySizeLimitMiddleware, RequestContextMiddleware
 from app.api.openapi import install_openapi
@@ -25,6 +26,8 @@ from app.api.routes import health
 from app.config import Settings, get_settings
 from app.observability import configure_logging
 from app.persistence.session import DatabaseTimeouts, make_engine, make_session_factory, session_scope
+from app.services.broker import make_broker
+from app.services.tracking import DeviceTracks
 
 logger = logging.getLogger("app")
 
@@ -51,12 +54,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
         app.state.engine = engine
         app.state.session_factory = make_session_factory(engine)
+        broker = make_broker(settings.broker_url)
+        await broker.start()
+        app.state.broker = broker
+        app.state.tracks = DeviceTracks()
         if settings.bootstrap_admin_key:
             _bootstrap_admin(app, settings.bootstrap_admin_key)
         logger.info("service started", extra={"database": engine.dialect.name, "version": __version__})
         try:
             yield
         finally:
+            await broker.close()
             engine.dispose()
 
     app = FastAPI(
@@ -68,6 +76,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     install_problem_handlers(app)
     app.include_router(health.router)
+    app.include_router(dashboard.router)
     app.include_router(build_api_router())
     # Middleware run outside-in in reverse order of adding: request id and access log; CORS (answers
     # preflights, adds its headers to every answer below it, refusals included); the auth gate (401/403

@@ -88,6 +88,10 @@ OPERATION_IDS: dict[str, str] = {
     "put_paths": "replacePathGraph",
     "generate_paths": "generatePathGraph",
     "plan_route": "planRoute",
+    # live positioning
+    "venue_events": "watchLocationEvents",
+    "venue_devices": "listDevices",
+    "smooth_track": "smoothTrack",
 }
 
 #: operationId -> name of the request-body schema FastAPI generates for it (``Body_<unique id>``)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from app.api.routes import camera_calibration, cameras, controllers, fixes, leds, navigation, venues
+from app.api.routes import camera_calibration, cameras, controllers, fixes, leds, live, navigation, venues
 
 
 def build_api_router() -> APIRouter:
@@ -21,4 +21,5 @@ def build_api_router() -> APIRouter:
     api.include_router(camera_calibration.router)
     api.include_router(fixes.router)
     api.include_router(navigation.router)
+    api.include_router(live.router)
     return api

@@ -29,7 +29,10 @@ from tests.helpers.vlp_server import Served, closed_by_peer, read_response, vlp_
 UPLOAD_BYTES = 60_000_000
 #: what the client sends of the upload's body before it waits for an answer
 SENT_BODY_BYTES = 64 * 1024
-MAX_REFUSAL_S = 0.050
+#: how soon the refusal must come: a key lookup is one indexed read (~1–10 ms alone); the suite runs on every
+#: core (pytest-xdist), where a PostgreSQL lookup under the other worker's load took up to 60 ms. Reading the
+#: 60 MB body instead would take seconds, so 0.25 s still tells the two apart
+MAX_REFUSAL_S = 0.25
 
 
 @pytest.fixture
@@ -226,6 +229,9 @@ def test_unknown_paths_and_methods_are_not_turned_into_401(client: TestClient) -
 
 #: the role each route needs, written down from the README's Auth section (not read from the app)
 EXPECTED_ROLE: dict[tuple[str, str], str] = {
+    ("GET", "/v1/venues/{venue_id}/events"): "viewer",
+    ("GET", "/v1/venues/{venue_id}/devices"): "viewer",
+    ("POST", "/v1/venues/{venue_id}/tracks"): "device",
     ("GET", "/v1/venues"): "viewer",
     ("POST", "/v1/venues"): "admin",
     ("GET", "/v1/venues/{venue_id}"): "viewer",

@@ -39,6 +39,8 @@ def test_schemathesis_finds_nothing(database: Database, tmp_path: Path) -> None:
                 "-H", f"X-API-Key: {admin_key}", "--max-examples", str(MAX_EXAMPLES),
                 "--max-time", str(MAX_TIME_S), "--seed", "20261216", "--request-timeout", "30",
                 "--no-color", "--report", "junit", "--report-dir", str(tmp_path),
+                # an endless Server-Sent Events stream answers no request within any timeout (tests/api/test_live.py)
+                "--exclude-operation-id", "watchLocationEvents",
             ],
             check=False, capture_output=True, text=True, timeout=MAX_TIME_S + 300, cwd=tmp_path,
         )  # fmt: skip

@@ -602,9 +602,10 @@ def solve_lsq(
             scale = max(2.0 * fit.cost / dof, 1e-12) if dof >= 1 else 1e-12  # s² (relative floor 1e-6)
         delta_chi2 = 2.0 * (fits[1].cost - fit.cost) / scale
         plausible = _one_sided_ok(fits[1].x, use, used, model_powers, sigma_at, y_all)
-        # two minima within 3 σ (or DISTINCT_CANDIDATES_M) of each other are one answer found twice
-        spread = _position_sigma(fit) if weighted else 0.0  # without σ, (JᵀJ)⁻¹ is not in metres²
-        apart = float(np.linalg.norm(fits[1].x - fit.x)) > max(DISTINCT_CANDIDATES_M, 3.0 * spread)
+        # two minima within DISTINCT_CANDIDATES_M are one answer found twice (the reweighted refits of one
+        # start land a millimetre or two apart); further apart they are two answers, however wide their σ —
+        # near the ridge where a rectangle's twins merge, "within 3 σ" let fixes 26 cm off through
+        apart = float(np.linalg.norm(fits[1].x - fit.x)) > DISTINCT_CANDIDATES_M
         # a rival pinned on the search box, its own minimum beyond it, is ruled out by the box (step 5c)
         rival_cov = _inverse_or_none(fits[1].jac) if weighted else None
         inside = rival_cov is None or _pinned_on_bound(fits[1], bounds, rival_cov, params) is None

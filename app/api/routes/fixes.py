@@ -4,19 +4,20 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, File, Form, UploadFile
+from fastapi import APIRouter, File, Form, Request, UploadFile
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 
 import app.api.http_semantics  # noqa: F401 -- registers the {…:id} path convertor used below
 from app.algorithms.camera.pipeline import CameraSpec, ImuReading, StatedAccuracy
+from app.algorithms.fix import Fix
 from app.algorithms.photodiode.channel import Receiver
 from app.algorithms.photodiode.pipeline import PdOptions, SampleStream
 from app.api.deps import DbId, DeviceKey, SessionDep, SettingsDep
 from app.api.schemas.camera_fixes import CameraFixRequest
 from app.api.schemas.fixes import FixRead
 from app.api.schemas.pd_fixes import PdFixRequest
-from app.services import camera_fixes, pd_fixes
+from app.services import camera_fixes, pd_fixes, tracking
 
 #: ``{venue_id:id}`` matches digits only, as on every venue route: a non-numeric venue id is 404
 router = APIRouter(prefix="/venues/{venue_id:id}/fixes", tags=["fixes"])
@@ -34,6 +35,7 @@ router = APIRouter(prefix="/venues/{venue_id:id}/fixes", tags=["fixes"])
     ),
 )
 def camera_fix(
+    http_request: Request,
     venue_id: DbId,
     session: SessionDep,
     settings: SettingsDep,
@@ -56,6 +58,7 @@ def camera_fix(
     fix = camera_fixes.locate_from_upload(
         session, venue_id, frame_bytes, _camera_params(request), max_pixels=settings.max_image_pixels
     )
+    publish_fix(http_request, venue_id, fix)
     return FixRead.from_fix(fix)
 
 
@@ -89,7 +92,16 @@ def _camera_params(request: CameraFixRequest) -> camera_fixes.CameraFixParams:
     summary="Fix from photodiode powers (or a raw CDMA sample stream)",
     description="Too few usable LEDs or an ambiguous geometry is a 200 with `position: null` and the reason.",
 )
-def pd_fix(venue_id: DbId, body: PdFixRequest, session: SessionDep, _key: DeviceKey) -> FixRead:
+def pd_fix(
+    request: Request, venue_id: DbId, body: PdFixRequest, session: SessionDep, _key: DeviceKey
+) -> FixRead:
+    fix = pd_fixes.locate_from_pd(session, venue_id, pd_params_from(body))
+    publish_fix(request, venue_id, fix)
+    return FixRead.from_fix(fix)
+
+
+def pd_params_from(body: PdFixRequest, device_id: str | None = None) -> pd_fixes.PdFixParams:
+    """The service's photodiode fix parameters from a request body (REST or a device stream)."""
     readings = [m.to_reading() for m in body.measurements or []]
     stream = None
     if body.samples is not None:
@@ -108,7 +120,14 @@ def pd_fix(venue_id: DbId, body: PdFixRequest, session: SessionDep, _key: Device
         roll_deg=None if body.imu is None else body.imu.roll_deg, seed=body.seed, loss=body.loss,
         consensus=body.consensus,
     )  # fmt: skip
-    params = pd_fixes.PdFixParams(
-        readings=readings, stream=stream, options=options, device_id=body.device_id, timestamp=body.timestamp
-    )
-    return FixRead.from_fix(pd_fixes.locate_from_pd(session, venue_id, params))
+    return pd_fixes.PdFixParams(
+        readings=readings, stream=stream, options=options, device_id=device_id or body.device_id,
+        timestamp=body.timestamp,
+    )  # fmt: skip
+
+
+def publish_fix(request: Request, venue_id: int, fix: Fix) -> None:
+    """Track the fix (by its device) and publish its location update to the venue's watchers."""
+    broker = getattr(request.app.state, "broker", None)
+    if broker is not None:
+        tracking.publish_fix(broker, request.app.state.tracks, venue_id, fix)

@@ -1,0 +1,1 @@
+"""Tracking filters for device streams and trajectories (pure numpy; no I/O)."""

@@ -1,0 +1,329 @@
+"""Live positioning: device streams and watchers (WebSocket, SSE), devices' recent fixes, batch tracks.
+
+* ``WS /v1/venues/{venue_id}/stream`` — a device (key role ``device``) sends JSON messages
+  ``{"type": "pd", …PdFixRequest…}`` and ``{"type": "imu", "heading_deg", "speed_m_s", "sigma_m_s"}`` and
+  gets back, in order, ``{"type": "fix", "seq", "fix": <Fix>, "location": <Location>}`` (the raw fix and the
+  tracked state) or ``{"type": "error", "seq", "status", "detail"}`` for a bad message (the stream stays
+  open). ``device_id`` is the stream's (query ``device_id``).
+* ``WS /v1/ws`` — watchers (role ``viewer``), omlox hub style: ``{"event": "subscribe", "topic":
+  "location_updates", "params": {"venue_id", "device_id"?, "bbox"?: [x0, y0, x1, y1]}}`` →
+  ``{"event": "subscribed", "topic", "subscription_id"}``; updates arrive as ``{"event": "message", "topic",
+  "subscription_id", "payload": [<Location>], "params": {"dropped": n}}``; ``{"event": "unsubscribe",
+  "subscription_id"}`` ends one.
+* ``GET /v1/venues/{venue_id}/events`` — the same updates as Server-Sent Events (``event:
+  location_updates``), filters ``device_id`` and ``bbox``.
+
+WebSocket keys come in the ``X-API-Key`` / ``Authorization: Bearer`` header or, for browsers, in the first
+message ``{"event": "auth", "api_key": "…"}`` — never in the URL. Every fix made over REST with a
+``device_id`` is tracked and published too.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import json
+import math
+from collections.abc import AsyncIterator
+from typing import Any
+
+import anyio.to_thread
+from fastapi import APIRouter, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import StreamingResponse
+from pydantic import ValidationError
+from starlette.datastructures import Headers
+
+from app.api.auth_gate import presented_key
+from app.api.deps import DbId, DeviceKey, ViewerKey
+from app.api.problems import status_for
+from app.api.routes.fixes import pd_params_from
+from app.api.schemas.fixes import FixRead
+from app.api.schemas.live import DeviceRead, DevicesRead, TrackRequest, TrackResponse
+from app.api.schemas.pd_fixes import PdFixRequest
+from app.errors import InvalidInput, VlpError
+from app.persistence.session import session_scope
+from app.services import api_keys, pd_fixes, tracking, venues
+from app.services.broker import Broker, Subscription, venue_topic
+
+router = APIRouter(tags=["live"])
+
+#: SSE comment sent when nothing happened for this long (keeps proxies from closing the stream)
+SSE_HEARTBEAT_S = 15.0
+#: how long a WebSocket client has to authenticate in its first message
+AUTH_TIMEOUT_S = 10.0
+
+
+def _location_filter(device_id: str | None, bbox: list[float] | None) -> Any:
+    if bbox is not None and (len(bbox) != 4 or not all(math.isfinite(v) for v in bbox)):
+        raise ValueError("bbox must be four finite numbers [x_min, y_min, x_max, y_max] (m)")
+
+    def accept(message: dict[str, Any]) -> bool:
+        if device_id is not None and message.get("provider_id") != device_id:
+            return False
+        if bbox is not None:
+            position = message.get("position")
+            if position is None:
+                return False
+            x, y = position["coordinates"][:2]
+            return bbox[0] <= x <= bbox[2] and bbox[1] <= y <= bbox[3]
+        return True
+
+    return accept
+
+
+@router.get(
+    "/venues/{venue_id:id}/events",
+    summary="Location updates of a venue as Server-Sent Events",
+    response_class=StreamingResponse,
+    responses={
+        200: {
+            "content": {
+                "text/event-stream": {
+                    "schema": {
+                        "type": "string",
+                        "description": "Server-Sent Events: `event: location_updates` with `data:` one omlox Location "
+                        "(JSON) plus `dropped`; `: heartbeat` comments every 15 s.",
+                    }
+                }
+            },
+            "description": "An endless event stream.",
+        }
+    },
+)
+async def venue_events(
+    request: Request,
+    venue_id: DbId,
+    _key: ViewerKey,
+    device_id: str | None = Query(None, max_length=200, description="Only this device's updates."),
+    bbox: str | None = Query(None, description="Only updates inside x_min,y_min,x_max,y_max (venue metres)."),
+) -> StreamingResponse:
+    box = None
+    if bbox is not None:
+        try:
+            box = [float(v) for v in bbox.split(",")]
+            accept = _location_filter(device_id, box)
+        except ValueError as error:
+            raise InvalidInput(f"bbox: {error}") from error
+    else:
+        accept = _location_filter(device_id, None)
+    await anyio.to_thread.run_sync(_require_venue, request, venue_id)  # 404 for a venue that does not exist
+    broker: Broker = request.app.state.broker
+    subscription = broker.subscribe(venue_topic(venue_id), accept)
+
+    async def events() -> AsyncIterator[bytes]:
+        try:
+            yield b": subscribed\n\n"
+            while True:
+                message = await subscription.get(timeout_s=SSE_HEARTBEAT_S)
+                if message is None:
+                    yield b": heartbeat\n\n"
+                    continue
+                body = {**message, "dropped": subscription.dropped}
+                yield f"event: location_updates\ndata: {json.dumps(body)}\n\n".encode()
+        finally:
+            broker.unsubscribe(subscription)
+
+    return StreamingResponse(events(), media_type="text/event-stream", headers={"Cache-Control": "no-cache"})
+
+
+def _require_venue(request: Request, venue_id: int) -> None:
+    with session_scope(request.app.state.session_factory) as session:
+        venues.get_venue(session, venue_id)
+
+
+@router.get(
+    "/venues/{venue_id:id}/devices",
+    response_model=DevicesRead,
+    summary="Devices of a venue and their recent fixes",
+)
+def venue_devices(request: Request, venue_id: DbId, _key: ViewerKey) -> DevicesRead:
+    _require_venue(request, venue_id)
+    broker: Broker = request.app.state.broker
+    devices = [
+        DeviceRead(device_id=device, last=history[-1], trail=history)
+        for device, history in sorted(broker.devices(venue_id).items())
+        if device and history
+    ]
+    return DevicesRead(venue_id=venue_id, devices=devices)
+
+
+@router.post(
+    "/venues/{venue_id:id}/tracks",
+    response_model=TrackResponse,
+    summary="Smooth a trajectory of fixes (forward Kalman filter + RTS smoother)",
+)
+def smooth_track(request: Request, venue_id: DbId, body: TrackRequest, _key: DeviceKey) -> TrackResponse:
+    _require_venue(request, venue_id)
+    points = [
+        tracking.TrackPoint(
+            p.t_s, None if p.position is None else (p.position.x_m, p.position.y_m, p.position.z_m),
+            None if p.covariance_m2 is None else tuple(tuple(r) for r in p.covariance_m2),
+        )
+        for p in body.points
+    ]  # fmt: skip
+    smoothed = tracking.smooth_track(points, body.tracker_params())
+    return TrackResponse.from_points(venue_id, smoothed)
+
+
+async def _authenticate(websocket: WebSocket, role: str) -> int | None:
+    """The key's id (None with auth off) from the headers, else from the first message; None closes."""
+    settings = websocket.app.state.settings
+    if not settings.auth_enabled:
+        return 0
+    key = presented_key(Headers(scope=websocket.scope))
+    if key is None:
+        try:
+            first = await asyncio.wait_for(websocket.receive_json(), AUTH_TIMEOUT_S)
+        except (TimeoutError, ValueError, WebSocketDisconnect):
+            await websocket.close(
+                code=4401, reason='authenticate: send {"event": "auth", "api_key": …} first'
+            )
+            return None
+        key = first.get("api_key") if isinstance(first, dict) and first.get("event") == "auth" else None
+    factory = websocket.app.state.session_factory
+
+    def check() -> int:
+        with session_scope(factory) as session:
+            return int(api_keys.authorize(session, key, role).id)
+
+    try:
+        key_id = await anyio.to_thread.run_sync(check)
+    except VlpError as error:
+        await websocket.close(code=4403 if status_for(error) == 403 else 4401, reason=error.detail[:120])
+        return None
+    return key_id
+
+
+@router.websocket("/ws")
+async def watch(websocket: WebSocket) -> None:
+    """Watchers' subscriptions (module docstring)."""
+    await websocket.accept()
+    if await _authenticate(websocket, "viewer") is None:
+        return
+    broker: Broker = websocket.app.state.broker
+    subscriptions: dict[int, Subscription] = {}
+    ids = itertools.count(1)
+    outbox: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=1024)
+
+    async def pump(sid: int, subscription: Subscription) -> None:
+        while True:
+            message = await subscription.get()
+            if message is not None:
+                await outbox.put({"event": "message", "topic": "location_updates", "subscription_id": sid,
+                                  "payload": [message], "params": {"dropped": subscription.dropped}})  # fmt: skip
+
+    async def sender() -> None:
+        while True:
+            await websocket.send_json(await outbox.get())
+
+    tasks: dict[int, asyncio.Task[None]] = {}
+    send_task = asyncio.create_task(sender())
+    try:
+        while True:
+            try:
+                request = await websocket.receive_json()
+            except ValueError:
+                await outbox.put({"event": "error", "detail": "messages must be JSON objects"})
+                continue
+            event = request.get("event") if isinstance(request, dict) else None
+            if event == "subscribe" and request.get("topic") == "location_updates":
+                params = request.get("params") or {}
+                try:
+                    venue_id = int(params["venue_id"])
+                    accept = _location_filter(params.get("device_id"), params.get("bbox"))
+                except (KeyError, TypeError, ValueError) as error:
+                    await outbox.put(
+                        {
+                            "event": "error",
+                            "detail": f"subscribe needs params.venue_id (and a valid bbox): {error}",
+                        }
+                    )
+                    continue
+                sid = next(ids)
+                subscriptions[sid] = broker.subscribe(venue_topic(venue_id), accept)
+                tasks[sid] = asyncio.create_task(pump(sid, subscriptions[sid]))
+                await outbox.put({"event": "subscribed", "topic": "location_updates", "subscription_id": sid})
+            elif event == "unsubscribe" and request.get("subscription_id") in subscriptions:
+                sid = request["subscription_id"]
+                tasks.pop(sid).cancel()
+                broker.unsubscribe(subscriptions.pop(sid))
+                await outbox.put({"event": "unsubscribed", "subscription_id": sid})
+            else:
+                await outbox.put(
+                    {
+                        "event": "error",
+                        "detail": "unknown event: use subscribe (topic location_updates) or unsubscribe",
+                    }
+                )
+    except WebSocketDisconnect:
+        pass
+    finally:
+        send_task.cancel()
+        for task in tasks.values():
+            task.cancel()
+        for subscription in subscriptions.values():
+            broker.unsubscribe(subscription)
+
+
+@router.websocket("/venues/{venue_id:id}/stream")
+async def device_stream(
+    websocket: WebSocket, venue_id: int, device_id: str = Query(..., min_length=1, max_length=200)
+) -> None:
+    """A device's measurement stream (module docstring): fixes back in order, raw and tracked."""
+    await websocket.accept()
+    if await _authenticate(websocket, "device") is None:
+        return
+    app = websocket.app
+    factory = app.state.session_factory
+    tracks: tracking.DeviceTracks = app.state.tracks
+    seq = 0
+    try:
+        while True:
+            try:
+                message = await websocket.receive_json()
+            except ValueError:
+                await websocket.send_json(
+                    {"type": "error", "seq": seq, "status": 422, "detail": "messages must be JSON"}
+                )
+                continue
+            seq += 1
+            kind = message.get("type") if isinstance(message, dict) else None
+            if kind == "pd":
+                body = {k: v for k, v in message.items() if k != "type"}
+                try:
+                    request = PdFixRequest.model_validate({**body, "device_id": device_id})
+                except ValidationError as error:
+                    await websocket.send_json({"type": "error", "seq": seq, "status": 422,
+                                               "detail": error.errors(include_url=False, include_context=False)})  # fmt: skip
+                    continue
+
+                def solve(request: PdFixRequest = request) -> Any:
+                    params = pd_params_from(request, device_id)
+                    with session_scope(factory) as session:
+                        fix = pd_fixes.locate_from_pd(session, venue_id, params)
+                    location = tracking.publish_fix(app.state.broker, tracks, venue_id, fix)
+                    return FixRead.from_fix(fix).model_dump(mode="json"), location
+
+                try:
+                    fix_json, location = await anyio.to_thread.run_sync(solve)
+                except VlpError as error:
+                    await websocket.send_json(
+                        {"type": "error", "seq": seq, "status": status_for(error), "detail": error.detail}
+                    )
+                    continue
+                await websocket.send_json({"type": "fix", "seq": seq, "fix": fix_json, "location": location})
+            elif kind == "imu":
+                try:
+                    state = tracks.observe_velocity(venue_id, device_id, float(message["heading_deg"]),
+                                                    float(message["speed_m_s"]), float(message.get("sigma_m_s", 0.1)))  # fmt: skip
+                except (KeyError, TypeError, ValueError) as error:
+                    await websocket.send_json(
+                        {"type": "error", "seq": seq, "status": 422, "detail": f"imu: {error}"}
+                    )
+                    continue
+                await websocket.send_json({"type": "state", "seq": seq, "tracked": state is not None})
+            else:
+                await websocket.send_json({"type": "error", "seq": seq, "status": 422,
+                                           "detail": "unknown message type: send {\"type\": \"pd\", …} or {\"type\": \"imu\", …}"})  # fmt: skip
+    except WebSocketDisconnect:
+        return

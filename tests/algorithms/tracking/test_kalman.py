@@ -1,0 +1,85 @@
+"""The tracking filter against simulated truth: a robot's smooth path, noisy fixes with honest covariance,
+gaps without fixes, outliers, mirror twins; forward filter and RTS smoother."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.algorithms.tracking.kalman import TrackerParams, predict, start_track, step, track
+from app.simulation.photodiode import robot_trajectory
+
+SIZE_M = (6.0, 6.0, 3.0)
+FIX_SIGMA_M = 0.10  #: 1-σ per horizontal axis of each simulated fix (a PD fix with real model error)
+
+
+def _run(seed: int, n: int = 600, dt_s: float = 0.2):
+    """Truth along a robot path at 0.3 m/s (5 Hz fixes), fixes = truth + N(0, σ²I) with that covariance."""
+    rng = np.random.default_rng(seed)
+    truth, _ = robot_trajectory(rng, SIZE_M, n, 0.31, dt_s=dt_s)
+    cov = np.diag([FIX_SIGMA_M**2, FIX_SIGMA_M**2, 0.0])
+    fixes = truth + np.column_stack([rng.normal(0, FIX_SIGMA_M, (n, 2)), np.zeros(n)])
+    return rng, truth, fixes, cov, np.arange(n) * dt_s
+
+
+def test_tracking_cuts_the_error_of_a_moving_device():
+    # issue 12's target: ≥ 30 % less mean error than the raw fixes (measured 35–38 % filtered, ~58 %
+    # smoothed over seeds 1–3 and 8–9 at σ = 10 cm, 5 Hz, 0.3 m/s, default σ_a)
+    for seed in (1, 2, 3):
+        _, truth, fixes, cov, t = _run(seed)
+        result = track(list(t), list(fixes), [cov] * len(t))
+        raw = np.linalg.norm(fixes[:, :2] - truth[:, :2], axis=1).mean()
+        filt = np.mean([np.linalg.norm(s.s[:2] - p[:2]) for s, p in zip(result.filtered, truth)])
+        smooth = np.mean([np.linalg.norm(s.s[:2] - p[:2]) for s, p in zip(result.smoothed, truth)])
+        assert filt <= 0.7 * raw and smooth < filt, (seed, raw, filt, smooth)
+        # honest fixes pass the gate: p = 1e-3 leaves ~0.6 of 600 out, plus the first epochs while the
+        # velocity is still unknown; ≥ 99 % used
+        assert np.mean(result.used_fix) >= 0.99
+
+
+def test_a_three_second_gap_is_bridged_with_an_honest_ellipse():
+    # fixes missing for 3 s (15 epochs) every 10 s: while predicting, the truth must lie inside the 95 %
+    # ellipse (d² ≤ χ²₂(0.95) = 5.99) ≥ 90 % of the time (issue 12); measured 0.998 over seeds 4–6, 10–11
+    inside, total = 0, 0
+    for seed in (4, 5, 6):
+        _, truth, fixes, cov, t = _run(seed)
+        gap = (np.arange(len(t)) % 50) >= 35
+        result = track(
+            list(t), [None if g else f for g, f in zip(gap, fixes)], [None if g else cov for g in gap]
+        )
+        for state, p, g in zip(result.filtered, truth, gap):
+            if g:
+                nu = p[:2] - state.s[:2]
+                inside += float(nu @ np.linalg.solve(state.P[:2, :2], nu)) <= 5.991
+                total += 1
+    assert inside / total >= 0.9, inside / total
+
+
+def test_an_outlier_is_gated_and_a_mirror_twin_resolved_by_continuity():
+    _, truth, fixes, cov, t = _run(7, n=100)
+    state = None
+    for k in range(60):
+        result = step(state, t[k], position_m=fixes[k], covariance_m2=cov)
+        state = result.state
+    # a fix 2 m off (a mis-identified LED) is rejected, the track carries on predicted
+    bad = step(state, t[60], position_m=truth[60] + [2.0, 0.0, 0.0], covariance_m2=cov)
+    assert not bad.used_fix and "gate" in bad.note
+    assert np.linalg.norm(bad.state.s[:2] - truth[60, :2]) < 0.3
+    # an ambiguous no-fix with the truth and its mirror 1.5 m away: the one the track expects is taken
+    twin = truth[61] + [0.0, 1.5, 0.0]
+    resolved = step(bad.state, t[61], candidates_m=[twin, fixes[61]], candidate_covariance_m2=cov)
+    assert resolved.used_fix and "continuity" in resolved.note
+    assert np.linalg.norm(resolved.state.s[:2] - truth[61, :2]) < 0.3
+
+
+def test_a_known_height_sets_z_and_prediction_only_grows_the_covariance():
+    state = start_track(0.0, [1.0, 2.0, 0.31], np.diag([0.01, 0.01, 0.0]))
+    assert state.z_m == 0.31 and state.z_var_m2 == 0.0
+    later = predict(state, 2.0)
+    assert np.all(np.linalg.eigvalsh(later.P[:2, :2] - state.P[:2, :2]) > 0)  # the position: more uncertain
+    with pytest.raises(ValueError):
+        predict(later, 1.0)  # time does not run backwards
+    with pytest.raises(ValueError):
+        start_track(0.0, [np.nan, 0, 0], np.eye(3))
+    with pytest.raises(ValueError):
+        TrackerParams(gate_p_value=0.0)
