@@ -89,7 +89,7 @@ _REGION = re.compile(
 
 
 def _renderers() -> dict[str, Callable[[dict[str, Any]], str]]:
-    from app.bench import camera, navigation, pd
+    from app.bench import camera, navigation, pd, stream
 
     return {
         "camera": camera.render,
@@ -97,6 +97,7 @@ def _renderers() -> dict[str, Callable[[dict[str, Any]], str]]:
         "camera.realistic": lambda r: camera.camera_realistic.render_realistic(r["realistic"]),
         "pd": pd.render,
         "navigation": navigation.render,
+        "stream": stream.render,
     }
 
 
