@@ -54,6 +54,7 @@ from app.simulation.photodiode import (
     FIVE_LED_HALL_SIZE_M,
     PAPER_C_ROOM_SIZE_M,
     PdInstallation,
+    PdRun,
     blockage_runs,
     draw_pd_installation,
     five_led_hall,
@@ -151,17 +152,35 @@ def _drifted(installation: PdInstallation, rng: np.random.Generator) -> PdInstal
     return dataclasses.replace(installation, gain_bias=(1.0 + installation.gain_bias) * (1.0 + drift) - 1.0)
 
 
+def simulate_robot_run(
+    leds: tuple[LedEmitter, ...],
+    size_m: tuple[float, float, float],
+    rng: np.random.Generator,
+    epochs: int,
+    *,
+    max_blocked: int,
+    drift: bool,
+) -> tuple[CalibratedVenue, PdRun]:
+    """An installation of ``leds``, its calibration survey and a robot run (module docstring, steps 1–4);
+    ``drift`` moves the LEDs' gains between the survey and the run (step 3)."""
+    receiver = paper_c_receiver()
+    installation = draw_pd_installation(leds, rng, asymmetry_range=(0.05, MAX_ASYMMETRY))
+    venue = calibrate_installation(installation, receiver, size_m, rng)
+    positions, R_world_device = robot_trajectory(rng, size_m, epochs, FIVE_LED_HALL_ROBOT_HEIGHT_M)
+    attenuation = blockage_runs(rng, epochs, len(leds), BLOCKED_EPOCH_FRACTION, max_blocked)
+    truth = _drifted(installation, rng) if drift else installation
+    run = simulate_pd_run(
+        truth, positions, receiver, rng, R_world_device=R_world_device, attenuation=attenuation
+    )
+    return venue, run
+
+
 def bench_run(
     leds: tuple[LedEmitter, ...], size_m: tuple[float, float, float], rng: np.random.Generator, epochs: int
 ) -> list[dict[str, Any]]:
     """One installation, survey and robot run: a record per epoch and solver."""
     receiver = paper_c_receiver()
-    installation = draw_pd_installation(leds, rng, asymmetry_range=(0.05, MAX_ASYMMETRY))
-    venue = calibrate_installation(installation, receiver, size_m, rng)
-    positions, R_world_device = robot_trajectory(rng, size_m, epochs, FIVE_LED_HALL_ROBOT_HEIGHT_M)
-    attenuation = blockage_runs(rng, epochs, len(leds), BLOCKED_EPOCH_FRACTION, MAX_BLOCKED)
-    run = simulate_pd_run(_drifted(installation, rng), positions, receiver, rng, R_world_device=R_world_device,
-                          attenuation=attenuation)  # fmt: skip
+    venue, run = simulate_robot_run(leds, size_m, rng, epochs, max_blocked=MAX_BLOCKED, drift=True)
     height = FIVE_LED_HALL_ROBOT_HEIGHT_M
     # the run's actual model error per LED (an oracle): RMS of measured / model − 1 at the truth over the clean
     # epochs, less the noise — what the survey's ε would have to be to describe this run

@@ -239,16 +239,8 @@ def bench_tracking(config: StreamBenchConfig) -> dict[str, Any]:
     epochs = 0
     no_fix = 0
     for _ in range(config.tracking_runs):
-        installation = pd_sim.draw_pd_installation(
-            leds, rng, asymmetry_range=(0.05, pd_realistic.MAX_ASYMMETRY)
-        )
-        venue = pd_realistic.calibrate_installation(installation, receiver, size, rng)
         n = pd_realistic.EPOCHS_PER_RUN
-        positions, R = pd_sim.robot_trajectory(rng, size, n, pd_sim.FIVE_LED_HALL_ROBOT_HEIGHT_M)
-        attenuation = pd_sim.blockage_runs(rng, n, len(leds), pd_realistic.BLOCKED_EPOCH_FRACTION, 3)
-        run = pd_sim.simulate_pd_run(
-            installation, positions, receiver, rng, R_world_device=R, attenuation=attenuation
-        )
+        venue, run = pd_realistic.simulate_robot_run(leds, size, rng, n, max_blocked=3, drift=False)
         fixes: list[np.ndarray | None] = []
         covs: list[np.ndarray | None] = []
         for k in range(n):

@@ -65,7 +65,7 @@ Implementation (speed; the decisions are those of the direct computation):
 from __future__ import annotations
 
 import math
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import cast
@@ -680,33 +680,38 @@ def _decode_manchester_enveloped(
     window = max(5, math.ceil(0.5 * longest_slots * slot_time_s / row_time_s))
     if profile.size < 2 * window:
         return raw
+
+    def look(
+        centred_source: FloatArray, score: float, responses: FloatArray | None = None
+    ) -> BeaconReading | None:
+        centred = centred_source - centred_source.mean()
+        norm = float(np.linalg.norm(centred))
+        if norm <= 0:
+            return None
+        return _decode_manchester(entries, rows, centred, norm, row_time_s, slot_time_s, exposure_s, id_bits,
+                                  score, min_margin, responses)  # fmt: skip
+
+    # a phone's frames are gamma-encoded (sRGB ≈ γ 2.2, docs/physics.md §1.6): each look also in linear light
+    sources = (profile, 255.0 * np.clip(profile / 255.0, 0.0, 1.0) ** SRGB_GAMMA)
+    clipped_score = max(min_score, CLIPPED_LOOK_MIN_SCORE)
+    looks: tuple[Callable[[FloatArray], BeaconReading | None], ...] = (
+        # second look: the envelope divided out
+        lambda src: look(_envelope_normalised(src, window), min_score),
+        # third look, a saturated peaked lamp: the profile as it is, templates clipped by its own envelope
+        lambda src: look(src, clipped_score, _clipped_envelope_responses(src, window)),
+    )
     best = raw
-    for linear in (False, True):
-        # a phone's frames are gamma-encoded (sRGB ≈ γ 2.2, docs/physics.md §1.6): back to linear light first
-        source = 255.0 * np.clip(profile / 255.0, 0.0, 1.0) ** SRGB_GAMMA if linear else profile
-        flat = _envelope_normalised(source, window)
-        fc = flat - flat.mean()
-        fn = float(np.linalg.norm(fc))
-        if fn <= 0:
-            continue
-        trial = _decode_manchester(entries, rows, fc, fn, row_time_s, slot_time_s, exposure_s, id_bits, min_score,
-                                   min_margin)  # fmt: skip
-        if trial.value is not None and (best.value is None or trial.confidence > best.confidence):
-            best = trial
-    if best.value is not None:
-        return best
-    for linear in (False, True):
-        # a saturated peaked lamp: the profile as it is, against templates clipped by its own envelope
-        source = 255.0 * np.clip(profile / 255.0, 0.0, 1.0) ** SRGB_GAMMA if linear else profile
-        sc = source - source.mean()
-        sn = float(np.linalg.norm(sc))
-        if sn <= 0:
-            continue
-        responses = _clipped_envelope_responses(source, window)
-        trial = _decode_manchester(entries, rows, sc, sn, row_time_s, slot_time_s, exposure_s, id_bits,
-                                   max(min_score, CLIPPED_LOOK_MIN_SCORE), min_margin, responses)  # fmt: skip
-        if trial.value is not None and (best.value is None or trial.confidence > best.confidence):
-            best = trial
+    for next_look in looks:
+        for source in sources:
+            trial = next_look(source)
+            if (
+                trial is not None
+                and trial.value is not None
+                and (best.value is None or trial.confidence > best.confidence)
+            ):
+                best = trial
+        if best.value is not None:
+            return best
     return best
 
 
