@@ -105,6 +105,41 @@ class Settings(BaseSettings):
         ),
     )
 
+    # --- controllers and provisioning ---------------------------------------------------
+    controller_serial_patterns: list[str] = Field(
+        default_factory=lambda: ["/dev/ttyUSB*", "/dev/ttyACM*", "/dev/serial/by-id/*"],
+        description=(
+            "Serial devices a controller address may name (glob patterns, e.g. /dev/ttyUSB*). The server opens "
+            "no other device. As an environment variable: a JSON list."
+        ),
+    )
+    controller_tcp_allow: list[str] = Field(
+        default_factory=lambda: ["127.0.0.1:4001-4099"],
+        description=(
+            "TCP controllers (socket://, rfc2217://) the server may connect to: host:port or host:low-high "
+            "rules, host an IP address, a CIDR network (10.0.4.0/24:4001) or an exact hostname. The default "
+            "admits `vlp controller-sim` on this machine only. As an environment variable: a JSON list."
+        ),
+    )
+    controller_allow_loop: bool = Field(
+        True, description="Allow pyserial's in-memory loop:// address (harmless: it opens nothing)."
+    )
+    controller_reply_timeout_s: float = Field(
+        0.25, gt=0, le=30, description="Wait this long for a controller's reply before retrying (s)."
+    )
+    controller_attempts: int = Field(
+        5, ge=1, le=20, description="Tries per controller command (first + retries)."
+    )
+    provisioning_lease_s: float = Field(
+        15.0,
+        gt=0.1,
+        le=3600,
+        description=(
+            "A worker running a provisioning job renews its claim on the job and on each controller this "
+            "often ×3; a claim not renewed for this long (a crashed worker) lets another worker resume the job (s)."
+        ),
+    )
+
     # --- auth -------------------------------------------------------------------------
     auth_enabled: bool = Field(True, description="Require API keys. Disable only for local experiments.")
     bootstrap_admin_key: str | None = Field(
@@ -137,6 +172,15 @@ class Settings(BaseSettings):
         description="End a request whose body has not fully arrived this long after its headers (s): 408, "
         "connection closed. 30 s needs 18 Mbit/s for a 64 MiB upload, 1.3 Mbit/s for a 5 MB photo.",
     )
+
+    @field_validator("controller_tcp_allow")
+    @classmethod
+    def _tcp_rules_parse(cls, rules: list[str]) -> list[str]:
+        from app.provisioning.addresses import TcpRule
+
+        for rule in rules:
+            TcpRule.parse(rule)
+        return rules
 
     @field_validator("database_url")
     @classmethod

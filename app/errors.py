@@ -11,6 +11,8 @@
      +-- PayloadTooLarge       a body or an image over the configured limit
      +-- UnsupportedMediaType  a body in a format the endpoint does not read
      +-- ServiceUnavailable    the database is unreachable, locked or too slow right now: retry later
+     +-- ControllerFault       a transmitter controller could not be reached or answered wrongly
+          +-- ControllerTimedOut   it did not answer in time
      +-- AuthError
           +-- Unauthenticated  no key, or a key that is unknown or revoked
           +-- Forbidden        a valid key whose role may not do this
@@ -101,6 +103,20 @@ class ServiceUnavailable(VlpError):
     def __init__(self, detail: str, *, retry_after_s: int | None = None, **extra: Any) -> None:
         super().__init__(detail, **extra)
         self.retry_after_s = retry_after_s
+
+
+class ControllerFault(VlpError):
+    """A transmitter controller is unreachable or answered with nonsense or a refusal (a bad gateway)."""
+
+    code = "controller-fault"
+    title = "The controller could not be reached or answered wrongly"
+
+
+class ControllerTimedOut(ControllerFault):
+    """A transmitter controller did not answer within its timeout, after every retry."""
+
+    code = "controller-timeout"
+    title = "The controller did not answer in time"
 
 
 class AuthError(VlpError):

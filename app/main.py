@@ -27,6 +27,7 @@ from app.config import Settings, get_settings
 from app.observability import configure_logging
 from app.persistence.session import DatabaseTimeouts, make_engine, make_session_factory, session_scope
 from app.services.broker import make_broker
+from app.services.provisioning import ProvisioningRunner
 from app.services.tracking import DeviceTracks
 
 logger = logging.getLogger("app")
@@ -58,6 +59,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await broker.start()
         app.state.broker = broker
         app.state.tracks = DeviceTracks()
+        # provisioning workers; the sweep resumes jobs a stopped worker left (here or on another replica)
+        provisioning = ProvisioningRunner(app.state.session_factory, settings)
+        provisioning.start()
+        app.state.provisioning = provisioning
         if settings.bootstrap_admin_key:
             _bootstrap_admin(app, settings.bootstrap_admin_key)
         logger.info("service started", extra={"database": engine.dialect.name, "version": __version__})
@@ -65,6 +70,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             await broker.close()
+            provisioning.shutdown(wait=False)
             engine.dispose()
 
     app = FastAPI(

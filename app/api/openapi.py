@@ -92,6 +92,11 @@ OPERATION_IDS: dict[str, str] = {
     "venue_events": "watchLocationEvents",
     "venue_devices": "listDevices",
     "smooth_track": "smoothTrack",
+    # provisioning
+    "create_provisioning_job": "createProvisioningJob",
+    "list_provisioning_jobs": "listProvisioningJobs",
+    "get_provisioning_job": "getProvisioningJob",
+    "identify_controller": "identifyController",
 }
 
 #: operationId -> name of the request-body schema FastAPI generates for it (``Body_<unique id>``)
@@ -141,6 +146,13 @@ SERVICE_ERRORS: dict[str, dict[int, str]] = {
     "createPdFix": {404: "No such venue, or a measurement names an LED the venue does not have"},
     "getPathGraph": {404: "No such venue, or it has no path graph yet"},
     "planRoute": {404: "No such venue or target LED, beacon or node, or the venue has no path graph"},
+    "createProvisioningJob": {422: "Invalid input: a field, or an LED id that is not one of the venue's"},
+    "getProvisioningJob": {404: "No such venue, or no such job of the venue"},
+    "identifyController": {
+        502: "The controller cannot be reached (connection refused or lost, address refused by this server's "
+        "VLP_CONTROLLER_* allowlist) or answered with nonsense or a refusal",
+        504: "The controller did not answer within VLP_CONTROLLER_REPLY_TIMEOUT_S, after every retry",
+    },
 }
 
 #: operationId -> the 2xx/3xx statuses whose response carries the venue map's ETag
@@ -169,6 +181,8 @@ ERROR_DESCRIPTIONS: dict[int, str] = {
     415: "Unsupported body media type",
     422: "Invalid input: each bad field is listed in `errors`",
     428: "Precondition header required",
+    502: "A transmitter controller could not be reached or answered wrongly",
+    504: "A transmitter controller did not answer in time",
     503: "The database is unavailable (unreachable, locked, too slow or out of connections); retry after "
     "`Retry-After` seconds",
 }

@@ -56,6 +56,8 @@ STATUS_BY_ERROR: tuple[tuple[type[errors.VlpError], int], ...] = (
     (errors.Unauthenticated, 401),
     (errors.Forbidden, 403),
     (errors.ServiceUnavailable, 503),
+    (errors.ControllerTimedOut, 504),
+    (errors.ControllerFault, 502),
 )
 
 

@@ -8,7 +8,17 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from app.api.routes import camera_calibration, cameras, controllers, fixes, leds, live, navigation, venues
+from app.api.routes import (
+    camera_calibration,
+    cameras,
+    controllers,
+    fixes,
+    leds,
+    live,
+    navigation,
+    provisioning,
+    venues,
+)
 
 
 def build_api_router() -> APIRouter:
@@ -22,4 +32,5 @@ def build_api_router() -> APIRouter:
     api.include_router(fixes.router)
     api.include_router(navigation.router)
     api.include_router(live.router)
+    api.include_router(provisioning.router)
     return api

@@ -299,6 +299,97 @@ class ApiKey(Base):
     __table_args__ = (CheckConstraint("role IN ('admin', 'device', 'viewer')", name="known_role"),)
 
 
+class ControllerLease(Base):
+    """Who is talking to a controller now: one provisioning run at a time per controller box.
+
+    A run claims the lease by inserting the row (or taking over an expired one with a conditional UPDATE),
+    renews ``expires_at`` while it works and deletes the row when done, so concurrent jobs on one
+    controller are serialised across threads, workers and replicas, and a crashed worker's lease lapses.
+    """
+
+    __tablename__ = "controller_lease"
+
+    controller_id: Mapped[int] = mapped_column(
+        RecordIdType, ForeignKey("controller.id", ondelete="CASCADE"), primary_key=True
+    )
+    owner: Mapped[str] = mapped_column(String(100))
+    job_id: Mapped[int | None] = mapped_column(RecordIdType, nullable=True)
+    expires_at: Mapped[datetime] = mapped_column(UtcDateTime())
+
+
+#: a provisioning job's states: queued → running → succeeded | failed
+JOB_STATUSES = ("queued", "running", "succeeded", "failed")
+#: a provisioning item's states; ``done`` only once the controller confirmed the committed configuration
+ITEM_STATUSES = ("pending", "done", "failed", "skipped")
+
+
+class ProvisioningJob(TimestampMixin, Base):
+    """One push of (part of) a venue's LED map to its controllers."""
+
+    __tablename__ = "provisioning_job"
+
+    id: Mapped[int] = mapped_column(RecordIdType, primary_key=True)
+    venue_id: Mapped[int] = mapped_column(
+        RecordIdType, ForeignKey("venue.id", ondelete="CASCADE"), index=True
+    )
+    status: Mapped[str] = mapped_column(String(16), default="queued")
+    #: the LED ids asked for; NULL: every LED of the venue
+    requested_led_ids: Mapped[list[int] | None] = mapped_column(JSON, nullable=True)
+    #: the venue's map version when the job was created (the configurations it pushes)
+    map_version: Mapped[int] = mapped_column(Integer)
+    #: why the job failed, or what happened to it (an interruption it resumed from)
+    detail: Mapped[str | None] = mapped_column(Text, nullable=True)
+    resumed_count: Mapped[int] = mapped_column(Integer, default=0)
+    #: the worker running the job and until when its claim holds (renewed while it runs)
+    lease_owner: Mapped[str | None] = mapped_column(String(100), nullable=True)
+    lease_expires_at: Mapped[datetime | None] = mapped_column(UtcDateTime(), nullable=True)
+    started_at: Mapped[datetime | None] = mapped_column(UtcDateTime(), nullable=True)
+    finished_at: Mapped[datetime | None] = mapped_column(UtcDateTime(), nullable=True)
+
+    items: Mapped[list[ProvisioningItem]] = relationship(
+        back_populates="job", passive_deletes=True, order_by="ProvisioningItem.id"
+    )
+
+    __table_args__ = (
+        CheckConstraint("status IN ('queued', 'running', 'succeeded', 'failed')", name="known_status"),
+    )
+
+
+class ProvisioningItem(Base):
+    """One LED of a job: the configuration to push (copied from the map at job creation) and its outcome."""
+
+    __tablename__ = "provisioning_item"
+
+    id: Mapped[int] = mapped_column(RecordIdType, primary_key=True)
+    job_id: Mapped[int] = mapped_column(
+        RecordIdType, ForeignKey("provisioning_job.id", ondelete="CASCADE"), index=True
+    )
+    led_id: Mapped[int | None] = mapped_column(
+        RecordIdType, ForeignKey("led.id", ondelete="SET NULL"), nullable=True, index=True
+    )
+    led_label: Mapped[str] = mapped_column(String(100), default="")
+    controller_id: Mapped[int | None] = mapped_column(
+        RecordIdType, ForeignKey("controller.id", ondelete="SET NULL"), nullable=True, index=True
+    )
+    channel: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    beacon_scheme: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    beacon_value: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    slot_time_ns: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    cdma_code_index: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    status: Mapped[str] = mapped_column(String(16), default="pending")
+    reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    #: the controller already held (committed) this configuration: nothing was written
+    already_held: Mapped[bool] = mapped_column(Boolean, default=False)
+    confirmed_at: Mapped[datetime | None] = mapped_column(UtcDateTime(), nullable=True)
+
+    job: Mapped[ProvisioningJob] = relationship(back_populates="items")
+
+    __table_args__ = (
+        CheckConstraint("status IN ('pending', 'done', 'failed', 'skipped')", name="known_status"),
+    )
+
+
 # Counts shown in listings, computed in the same SELECT (no N+1 queries).
 Venue.led_count = column_property(
     select(func.count(Led.id)).where(Led.venue_id == Venue.id).correlate_except(Led).scalar_subquery(),

@@ -232,6 +232,10 @@ EXPECTED_ROLE: dict[tuple[str, str], str] = {
     ("GET", "/v1/venues/{venue_id}/events"): "viewer",
     ("GET", "/v1/venues/{venue_id}/devices"): "viewer",
     ("POST", "/v1/venues/{venue_id}/tracks"): "device",
+    ("POST", "/v1/venues/{venue_id}/provisioning"): "admin",
+    ("GET", "/v1/venues/{venue_id}/provisioning"): "admin",
+    ("GET", "/v1/venues/{venue_id}/provisioning/{job_id}"): "admin",
+    ("POST", "/v1/controllers/{controller_id}/identify"): "admin",
     ("GET", "/v1/venues"): "viewer",
     ("POST", "/v1/venues"): "admin",
     ("GET", "/v1/venues/{venue_id}"): "viewer",
@@ -303,6 +307,7 @@ def test_every_route_refuses_every_wrong_credential_before_the_body(
     for (method, path), role in EXPECTED_ROLE.items():
         url = path.replace("{venue_id}", "1").replace("{led_id}", "1")
         url = url.replace("{controller_id}", "1").replace("{profile_id}", "1").replace("{rig_id}", "1")
+        url = url.replace("{job_id}", "1")
         for credential in CREDENTIALS:
             response = client.request(
                 method,

@@ -39,7 +39,7 @@ from tests.helpers.database import Database, Keys
 
 VENUE = {"name": "lab", "size_x_m": 3.2, "size_y_m": 3.0, "size_z_m": 2.65}
 OTHER_VENUE = {"name": "hall", "size_x_m": 10.0, "size_y_m": 8.0, "size_z_m": 4.0}
-CONTROLLER = {"name": "box 1", "address": "socket://10.0.0.7:4001", "settings": {"baudrate": 115200}}
+CONTROLLER = {"name": "box 1", "address": "socket://127.0.0.1:4001", "settings": {"baudrate": 115200}}
 GOOD_CSV = "label,x_m,y_m,z_m,diameter_m,beacon_value\nA,1,1,2,0.1,40\n"
 #: more LEDs than a venue may hold (the default VLP_MAX_LEDS_PER_VENUE is 10 000)
 TOO_MANY_LEDS = 10_001
@@ -252,7 +252,7 @@ def _cases() -> list[Case]:
         )
     )
     add(Case("controller patch: address with NUL", "PATCH", "/v1/controllers/{controller}",
-             json={"address": "socket://10.0.0.7:4001\x00"}))  # fmt: skip
+             json={"address": "socket://127.0.0.1:4001\x00"}))  # fmt: skip
     add(Case("camera: name with NUL", "POST", "/v1/camera-profiles", json={**PIXEL_FRONT, "name": "cam\x00"}))
     add(Case("camera: readout axis with NUL", "POST", "/v1/camera-profiles",
              json={**PIXEL_FRONT, "name": "cam", "readout_axis": "rows\x00"}))  # fmt: skip

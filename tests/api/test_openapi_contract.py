@@ -30,7 +30,7 @@ from tests.helpers.database import Keys
 
 PROBLEM_REF = "#/components/schemas/Problem"
 VERB_NOUN = re.compile(
-    r"^(list|get|head|create|update|replace|delete|calibrate|generate|plan|watch|smooth)[A-Z][A-Za-z0-9]*$"
+    r"^(list|get|head|create|update|replace|delete|calibrate|generate|plan|watch|smooth|identify)[A-Z][A-Za-z0-9]*$"
 )
 
 

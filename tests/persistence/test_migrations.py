@@ -84,9 +84,8 @@ def test_0004_keeps_the_stored_map_and_admits_photodiode_only_leds(database: Dat
         _insert_led(connection, venue_id, "A", value=1)
         _insert_led(connection, venue_id, "B", value=2, diameter_m=0.1)
     before = _leds(database)
-    migrate.upgrade(database.engine)
+    migrate.upgrade(database.engine, "0004")
     assert migrate.current_revision(database.engine) == "0004"
-    assert _diff(database) == []
     # the rebuilt led table kept every row; the venue (not rebuilt) kept its path graph
     assert _leds(database) == before
     with database.engine.connect() as connection:

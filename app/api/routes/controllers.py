@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Response, status
+from fastapi import APIRouter, Request, Response, status
 
 from app.api.deps import AdminKey, DbId, PageQueryDep, SessionDep
 from app.api.http_semantics import add_head_routes
 from app.api.schemas.common import Page
 from app.api.schemas.controllers import ControllerCreate, ControllerRead, ControllerUpdate
 from app.services import controllers as controller_service
+from app.services.provisioning import check_address
 
 router = APIRouter(prefix="/controllers", tags=["controllers"])
 
@@ -23,7 +24,10 @@ def list_controllers(session: SessionDep, _key: AdminKey, page: PageQueryDep) ->
 @router.post(
     "", response_model=ControllerRead, status_code=status.HTTP_201_CREATED, summary="Register a controller"
 )
-def create_controller(body: ControllerCreate, session: SessionDep, _key: AdminKey) -> ControllerRead:
+def create_controller(
+    request: Request, body: ControllerCreate, session: SessionDep, _key: AdminKey
+) -> ControllerRead:
+    check_address(request.app.state.settings, body.address)
     return ControllerRead.model_validate(controller_service.create_controller(session, body.model_dump()))
 
 
@@ -34,8 +38,10 @@ def get_controller(controller_id: DbId, session: SessionDep, _key: AdminKey) -> 
 
 @router.patch("/{controller_id:id}", response_model=ControllerRead, summary="Change a controller")
 def update_controller(
-    controller_id: DbId, body: ControllerUpdate, session: SessionDep, _key: AdminKey
+    request: Request, controller_id: DbId, body: ControllerUpdate, session: SessionDep, _key: AdminKey
 ) -> ControllerRead:
+    if body.address is not None:
+        check_address(request.app.state.settings, body.address)
     changed = controller_service.update_controller(
         session, controller_id, body.model_dump(exclude_unset=True)
     )

@@ -10,10 +10,8 @@ from pydantic import AfterValidator, Field
 
 from app.api.schemas.common import InputModel, ReadModel, RecordName, UpdateModel
 
-# What pyserial's serial_for_url opens, plus our simulator scheme.
-_ADDRESS_PATTERN = re.compile(
-    r"^(/dev/[\w./-]+|COM\d+|(socket|rfc2217)://[\w.\-\[\]:]+:\d{1,5}([/?].*)?|loop://.*|spy://.+|vlpsim://.*)$"
-)
+# The forms app.provisioning.addresses opens (the server's allowlist then decides which devices and hosts).
+_ADDRESS_PATTERN = re.compile(r"^(/dev/[\w./-]+|COM\d+|(socket|rfc2217)://[\w.\-\[\]:]+:\d{1,5}|loop://)$")
 
 
 def _check_address(address: str) -> str:
@@ -25,7 +23,7 @@ def _check_address(address: str) -> str:
     ):
         raise ValueError(
             "address must be a serial device (/dev/ttyUSB0, COM3) or a URL: socket://host:port, "
-            "rfc2217://host:port, loop://, spy://…, vlpsim://"
+            "rfc2217://host:port or loop://"
         )
     return address
 
