@@ -297,6 +297,29 @@ def bench_stream(
     stream.run(config, out, out.parent / "work")
 
 
+@bench_app.command("provision")
+def bench_provision(
+    smoke: Annotated[bool, typer.Option("--smoke", help="A tiny run (CI smoke test).")] = False,
+    leds: Annotated[int, typer.Option(help="LEDs in the venue.")] = 200,
+    controllers: Annotated[int, typer.Option(help="Emulated controllers the LEDs are wired to.")] = 10,
+    loss: Annotated[
+        list[float] | None, typer.Option(help="Frame loss per direction (repeatable; default 0 and 0.05).")
+    ] = None,
+    repeats: Annotated[int, typer.Option(help="Runs per loss (medians are reported).")] = 3,
+    out: Annotated[Path, typer.Option(help="JSON output file.")] = Path("bench-results/provision.json"),
+) -> None:
+    """Provisioning: push a venue's map to emulated TCP controllers with injected loss; time and verify."""
+    from app.bench import provision
+
+    if smoke:
+        config = provision.PROVISION_SMOKE
+    else:
+        config = provision.ProvisionBenchConfig(
+            leds=leds, controllers=controllers, losses=tuple(loss or (0.0, 0.05)), repeats=repeats
+        )
+    provision.run(config, out)
+
+
 @bench_app.command("report")
 def bench_report(
     results: Annotated[
@@ -325,6 +348,125 @@ def bench_report(
         return
     readme_path.write_text(rendered)
     typer.echo(f"rendered {readme_path} from {results_dir} (regions: {regions})")
+
+
+@app.command("controller-sim")
+def controller_sim(
+    tcp: Annotated[
+        str | None, typer.Option(help="Serve on HOST:PORT (with --count N: N controllers on PORT, PORT+1 …).")
+    ] = "127.0.0.1:4001",
+    pty: Annotated[
+        bool, typer.Option("--pty", help="Also serve each controller on a pseudo-terminal.")
+    ] = False,
+    count: Annotated[int, typer.Option(min=1, max=256, help="How many controllers to emulate.")] = 1,
+    channels: Annotated[int, typer.Option(min=1, max=4096, help="LED channels per controller.")] = 16,
+    model: Annotated[str, typer.Option(help="Model name the controllers identify as.")] = "VLP-EMU",
+    firmware: Annotated[str, typer.Option(help="Firmware version they report.")] = "1.0.0",
+    faults: Annotated[
+        str,
+        typer.Option(
+            help="Injected faults, e.g. 'drop_request=0.05,drop_reply=0.05,delay=0.1,delay_s=0.3,corrupt_reply=0.02,"
+            "disconnect_mid_frame=0.01,reboot=0.005,ack_without_apply=0.01' (probabilities per frame)."
+        ),
+    ] = "",
+    seed: Annotated[int | None, typer.Option(help="Seed of the fault draws.")] = None,
+) -> None:
+    """Emulate LED transmitter controllers speaking the controller protocol (README, "Controller protocol")."""
+    import time
+
+    from app.provisioning.emulator import EmulatedController, Faults, PtyEndpoint, TcpEndpoint
+
+    try:
+        fault_plan = Faults.parse(faults)
+    except ValueError as error:
+        raise typer.BadParameter(str(error), param_hint="--faults") from None
+    endpoints: list[TcpEndpoint | PtyEndpoint] = []
+    host, port = (tcp.rsplit(":", 1) + ["0"])[:2] if tcp else ("", "0")
+    for index in range(count):
+        controller = EmulatedController(
+            channels,
+            model=model,
+            firmware=firmware,
+            faults=fault_plan,
+            seed=None if seed is None else seed + index,
+        )
+        if tcp:
+            endpoint = TcpEndpoint(controller, host, int(port) + index if int(port) else 0).start()
+            endpoints.append(endpoint)
+            typer.echo(f"controller {index + 1}: {endpoint.address}")
+        if pty:
+            device = PtyEndpoint(controller).start()
+            endpoints.append(device)
+            typer.echo(f"controller {index + 1}: {device.device}")
+    if not endpoints:
+        raise typer.BadParameter("give --tcp HOST:PORT and/or --pty")
+    typer.echo("serving; Ctrl-C stops")
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for endpoint in endpoints:
+            endpoint.stop()
+
+
+@app.command("provision")
+def provision_command(
+    venue_id: Annotated[int, typer.Argument(help="The venue whose LED map to push.")],
+    led: Annotated[list[int] | None, typer.Option("--led", help="Push only this LED (repeatable).")] = None,
+    database_url: DatabaseOption = None,
+) -> None:
+    """Run a provisioning job from the command line, with a progress bar; exit 1 if any LED failed."""
+    import time
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from app.errors import VlpError
+    from app.persistence.session import make_session_factory, session_scope
+    from app.services import provisioning
+
+    settings = _settings(database_url)
+    engine = _engine(settings)
+    factory = make_session_factory(engine)
+    runner = provisioning.ProvisioningRunner(factory, settings)
+    try:
+        with session_scope(factory) as session:
+            job = provisioning.create_job(session, venue_id, led)
+            job_id, total = job.id, len(job.items)
+    except VlpError as error:
+        typer.echo(f"error: {error.detail}", err=True)
+        raise typer.Exit(2) from None
+    future = runner.submit(job_id)
+    columns = (TextColumn("job {task.fields[job]}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("{task.fields[failed]} failed"), TimeElapsedColumn())  # fmt: skip
+    with Progress(*columns) as progress:
+        task = progress.add_task("provision", total=total, job=job_id, failed=0)
+        while True:
+            with session_scope(factory) as session:
+                job = provisioning.get_job(session, venue_id, job_id)
+                counts = {
+                    s: sum(item.status == s for item in job.items) for s in ("done", "failed", "skipped")
+                }
+                finished = job.status in ("succeeded", "failed")
+            progress.update(task, completed=sum(counts.values()), failed=counts["failed"])
+            if finished or future.done():
+                break
+            time.sleep(0.2)
+    future.result()
+    with session_scope(factory) as session:
+        job = provisioning.get_job(session, venue_id, job_id)
+        typer.echo(f"job {job_id}: {job.status}" + (f" ({job.detail})" if job.detail else ""))
+        for item in job.items:
+            if item.status != "done":
+                typer.echo(
+                    f"  LED {item.led_id} ({item.led_label or 'no label'}): {item.status}: {item.reason}"
+                )
+        failed = job.status == "failed"
+    runner.shutdown()
+    engine.dispose()
+    if failed:
+        raise typer.Exit(1)
 
 
 def render_openapi(spec: dict[str, object]) -> str:

@@ -89,7 +89,7 @@ _REGION = re.compile(
 
 
 def _renderers() -> dict[str, Callable[[dict[str, Any]], str]]:
-    from app.bench import camera, navigation, pd, stream
+    from app.bench import camera, navigation, pd, provision, stream
 
     return {
         "camera": camera.render,
@@ -98,6 +98,7 @@ def _renderers() -> dict[str, Callable[[dict[str, Any]], str]]:
         "pd": pd.render,
         "navigation": navigation.render,
         "stream": stream.render,
+        "provision": provision.render,
     }
 
 

@@ -208,16 +208,21 @@ class ControllerLink:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return None
+                # wait for one byte, then take everything already there in one read (a byte-wise loop
+                # costs a system call and a GIL hand-over per byte when many links share a process)
                 port.timeout = min(remaining, 0.05)
-                data = port.read(max(1, port.in_waiting))
+                data = port.read(1)
                 if not data:
                     continue
+                port.timeout = 0
+                data += port.read(4096)
                 before = self._reader.rejected
-                for reply in self._reader.feed(data):
+                replies = self._reader.feed(data)
+                self.stats.rejected_frames += self._reader.rejected - before
+                for reply in replies:
                     # a late reply to an earlier attempt or request, or our own echo (loop://): not ours
                     if reply.seq == frame.seq and reply.command == frame.command | protocol.REPLY_BIT:
                         return reply
-                self.stats.rejected_frames += self._reader.rejected - before
         except (serial.SerialException, OSError) as error:
             raise ControllerConnectionError(f"connection to {self.address} lost: {error}") from None
 

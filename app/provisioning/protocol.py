@@ -1,8 +1,10 @@
 """The controller wire protocol: framed, sequenced, checksummed commands to an LED transmitter controller.
 
-One frame on the wire is ``COBS(body) 0x00``. COBS (consistent overhead byte stuffing) leaves no zero byte
-inside an encoded body, so the zero delimiter resynchronises a reader after garbage, a partial frame or a
-dropped byte: everything up to the next zero is one candidate frame, checked and discarded if bad.
+One frame on the wire is ``0x00 COBS(body) 0x00``. COBS (consistent overhead byte stuffing) leaves no zero
+byte inside an encoded body, so the zero delimiters resynchronise a reader after garbage, a partial frame or
+a dropped byte: everything between two zeros is one candidate frame, checked and discarded if bad (empty
+candidates, between back-to-back zeros, are skipped). The leading zero ends a fragment a cut-off sender left
+on the line, so that fragment is rejected alone and the frame after it is read whole.
 
 ``body`` (all integers big-endian)::
 
@@ -179,14 +181,16 @@ class ChannelReadback:
 
 
 def encode_frame(frame: Frame) -> bytes:
-    """``COBS(version | seq | command | payload | crc16) 0x00``."""
+    """``0x00 COBS(version | seq | command | payload | crc16) 0x00``."""
     if not 0 <= frame.seq <= 0xFFFF or not 0 <= frame.command <= 0xFF:
         raise ValueError("seq is a u16 and command a u8")
     body = _HEADER.pack(PROTOCOL_VERSION, frame.seq, frame.command) + frame.payload
     body += _CRC.pack(binascii.crc_hqx(body, 0xFFFF))
     if len(body) > MAX_BODY_BYTES:
         raise ValueError(f"frame body of {len(body)} bytes exceeds {MAX_BODY_BYTES}")
-    return bytes(cobs.encode(body)) + DELIMITER
+    # a leading delimiter too: it ends any partial frame left on the line (a sender cut off mid-frame), so
+    # the reader rejects that fragment alone instead of losing this frame with it
+    return DELIMITER + bytes(cobs.encode(body)) + DELIMITER
 
 
 def decode_body(encoded: bytes) -> Frame:

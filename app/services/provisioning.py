@@ -21,6 +21,7 @@ resumes the job, re-reading each channel's true state from its controller.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import socket
@@ -50,6 +51,7 @@ from app.provisioning.link import (
     ControllerLink,
     ControllerRejected,
     ControllerTimeout,
+    LinkStats,
     PortOpener,
     open_with_pyserial,
 )
@@ -241,6 +243,8 @@ class ProvisioningRunner:
     worker_id: str = field(
         default_factory=lambda: f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
     )
+    #: what every link of this runner did (requests, retries, reconnects, rejected frames), for benchmarks
+    link_totals: LinkStats = field(init=False, default_factory=LinkStats)
     _executor: ThreadPoolExecutor = field(init=False)
     _running: dict[int, Future[None]] = field(init=False, default_factory=dict)
     _lock: threading.Lock = field(init=False, default_factory=threading.Lock)
@@ -501,7 +505,20 @@ class ProvisioningRunner:
         except AddressNotAllowed as error:
             self._fail_all(outcomes, f"address refused by this server's configuration: {error}")
             return
-        with link:
+        try:
+            self._provision_on(link, items, outcomes)
+        finally:
+            with self._lock:
+                for name in ("requests", "retries", "reconnects", "rejected_frames"):
+                    setattr(
+                        self.link_totals, name, getattr(self.link_totals, name) + getattr(link.stats, name)
+                    )
+
+    def _provision_on(
+        self, link: ControllerLink, items: list[tuple[int, int, ChannelConfig]], outcomes: dict[int, _Outcome]
+    ) -> None:
+        # no explicit open: every request opens (and reopens) the link itself, with retries
+        with contextlib.closing(link):
             try:
                 identity = link.identify()
             except ControllerError as error:

@@ -208,5 +208,8 @@ def waveform_for_beacon(scheme: str, value: int, **kw: object) -> BeaconWaveform
     if scheme == "manchester_ext":
         return extended_waveform(value, **kw)  # type: ignore[arg-type]
     if scheme == "tone":
+        low_hz, high_hz = VALUE_RANGES["tone"]
+        if not low_hz <= value <= high_hz:
+            raise ValueError(f"a tone beacon's frequency must be {low_hz}–{high_hz} Hz, got {value}")
         return tone_waveform(value, **kw)  # type: ignore[arg-type]
     raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
