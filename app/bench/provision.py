@@ -164,7 +164,7 @@ def _build_venue(
                     cdma_code_index=cdma,
                     controller_id=controllers[controller_index].id,
                     channel=channel,
-                )  # fmt: skip
+                )
             )
             wiring[k] = (controller_index, channel)
         session.commit()

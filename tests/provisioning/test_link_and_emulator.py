@@ -187,9 +187,11 @@ def test_connection_refused_is_a_connection_error() -> None:
 
 def test_a_silent_controller_is_a_timeout() -> None:
     controller = EmulatedController(CHANNELS, seed=2, faults=Faults(drop_request=1.0))
-    with served("tcp", controller) as address:
-        with pytest.raises(ControllerTimeout, match="did not answer IDENTIFY"):
-            _link(address, attempts=3).identify()
+    with (
+        served("tcp", controller) as address,
+        pytest.raises(ControllerTimeout, match="did not answer IDENTIFY"),
+    ):
+        _link(address, attempts=3).identify()
 
 
 def test_nonsense_replies_are_protocol_errors_and_garbage_is_skipped() -> None:
