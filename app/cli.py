@@ -407,8 +407,8 @@ def controller_sim(
     except KeyboardInterrupt:
         pass
     finally:
-        for endpoint in endpoints:
-            endpoint.stop()
+        for running in endpoints:
+            running.stop()
 
 
 @app.command("provision")

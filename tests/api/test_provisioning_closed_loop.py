@@ -39,6 +39,7 @@ HEADING_DEG = 0.0
 STATIONS_M = ((1.484, 1.078, 0.8), (1.484, 2.078, 0.8))
 #: what an unconfigured channel does in these frames: drive its lamp steadily on (it still lights the
 #: room; it only carries no beacon), so the lamps are there to detect but nothing is there to decode
+#: (the slot time of a constant level is immaterial)
 STEADY = BeaconWaveform(np.ones(1, dtype=np.int8), 80e-6)
 #: the two LEDs whose beacons are swapped in the map (labels; both seen in the first station's frame)
 SWAPPED = ("LED 1", "LED 5")
@@ -227,7 +228,7 @@ def test_camera_fixes_follow_what_the_controllers_were_provisioned_with(
     lamps = _lamps_as_played(leds, by_controller)
     fix, reported, _ = _camera_fix(client, keys, venue_id, profile_id, lamps, 0, 41)
     assert fix["position"] is None and fix["no_fix_reason"], fix
-    assert all(observed is not None for observed in reported.values()), reported  # detected …
+    assert all(observed is not None for observed in reported.values()), reported  # each whole lamp detected
     assert all(observed["led_id"] is None and not observed["used"] for observed in fix["leds"]), fix["leds"]
 
     # 2. provision the whole venue: every LED done, written (none held before), and committed
