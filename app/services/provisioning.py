@@ -112,8 +112,8 @@ def identify_controller(
         controller = get_or_404(session, Controller, controller_id)
         address, transport = controller.address, dict(controller.settings)
     started = time.perf_counter()
-    with _open_link(settings, address, transport, opener) as link:
-        identity = _link_call(link.identify)
+    with contextlib.closing(_open_link(settings, address, transport, opener)) as link:
+        identity = _link_call(link.identify)  # the request opens the link (connection errors included)
     return IdentifyResult(controller_id, address, identity, (time.perf_counter() - started) * 1e3)
 
 
