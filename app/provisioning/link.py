@@ -13,6 +13,7 @@ the three ways that can fail are distinct exceptions:
 
 from __future__ import annotations
 
+import math
 import random
 import time
 from collections.abc import Callable
@@ -71,6 +72,21 @@ class Port(Protocol):
 
 PortOpener = Callable[[str, dict[str, Any]], Port]
 
+#: bounds on what a controller's ``settings`` may ask for (``reply_timeout_s``, ``attempts``)
+MAX_REPLY_TIMEOUT_S = 30.0
+MAX_ATTEMPTS = 20
+
+
+def _bounded(value: Any, default: float, low: float, high: float) -> float:
+    """``value`` as a number clamped to [low, high]; ``default`` when absent or not a finite number."""
+    try:
+        number = float(value) if value is not None else float(default)
+    except (TypeError, ValueError):
+        number = float(default)
+    if not math.isfinite(number):
+        number = float(default)
+    return min(max(number, low), high)
+
 
 def open_with_pyserial(address: str, settings: dict[str, Any]) -> Port:
     """Open ``address`` with :func:`serial.serial_for_url` (baud rate etc. from ``settings``)."""
@@ -117,8 +133,11 @@ class ControllerLink:
     ) -> None:
         self.address = policy.check(address)
         self.settings = dict(settings or {})
-        self.reply_timeout_s = float(self.settings.get("reply_timeout_s", reply_timeout_s))
-        self.attempts = max(1, int(self.settings.get("attempts", attempts)))
+        # a controller's own settings may tune these, within bounds (a job must end)
+        self.reply_timeout_s = _bounded(
+            self.settings.get("reply_timeout_s"), reply_timeout_s, 0.01, MAX_REPLY_TIMEOUT_S
+        )
+        self.attempts = int(_bounded(self.settings.get("attempts"), attempts, 1, MAX_ATTEMPTS))
         self.backoff_s = backoff_s
         self._opener = opener
         self._rng = rng or random.Random()

@@ -149,12 +149,15 @@ def test_a_reboot_loses_exactly_the_uncommitted_state(transport: str) -> None:
         assert link.read_channel(1).config == ChannelConfig(None, 0, 0, None)
 
 
-def test_a_reboot_fault_drops_the_tcp_connection_and_the_link_reconnects() -> None:
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_reboot_faults_are_survived_and_a_tcp_link_reconnects(transport: str) -> None:
     controller = EmulatedController(CHANNELS, seed=8, faults=Faults(reboot=0.15))
-    with served("tcp", controller) as address, _link(address, attempts=10) as link:
+    with served(transport, controller) as address, _link(address, attempts=10) as link:
         _provision_all(link, controller)
-        assert controller.counts.reboots >= 1 and link.stats.reconnects >= 1
+        assert controller.counts.reboots >= 1
         assert [controller.persisted(ch) for ch in range(CHANNELS)] == _targets()
+    if transport == "tcp":  # a reboot drops the TCP connection; a serial line just goes quiet
+        assert link.stats.reconnects >= 1
 
 
 def test_a_lying_controller_is_caught_by_read_back() -> None:
@@ -233,3 +236,50 @@ def test_loop_echo_is_never_taken_for_a_reply() -> None:
 def test_the_link_refuses_an_address_before_opening_anything() -> None:
     with pytest.raises(ValueError, match="allowlist"):
         ControllerLink("socket://127.0.0.1:22", AddressPolicy.from_strings([], ["127.0.0.1:4001"], False))
+
+
+def _fake_controller(answer: object) -> tuple[socket.socket, str]:
+    """A TCP controller whose replies ``answer(request)`` writes (bytes) for each request frame."""
+    server = socket.create_server(("127.0.0.1", 0))
+
+    def serve() -> None:
+        conn, _ = server.accept()
+        with conn:
+            reader = protocol.FrameReader()
+            while data := conn.recv(4096):
+                for request in reader.feed(data):
+                    conn.sendall(answer(request))  # type: ignore[operator]
+
+    threading.Thread(target=serve, daemon=True).start()
+    return server, f"socket://127.0.0.1:{server.getsockname()[1]}"
+
+
+def test_stale_duplicated_and_reordered_replies_are_never_taken_for_the_answer() -> None:
+    identity = protocol.pack_identity(protocol.Identity(4, "FAKE", "1"))
+
+    def answer(request: protocol.Frame) -> bytes:
+        stale = protocol.Frame(
+            (request.seq - 1) & 0xFFFF, request.command | protocol.REPLY_BIT, b"\x00" + identity
+        )
+        wrong_command = protocol.Frame(request.seq, protocol.Command.READ | protocol.REPLY_BIT, b"\x00")
+        right = protocol.reply_to(
+            request, Status.OK, identity if request.command == protocol.Command.IDENTIFY else b""
+        )
+        # a late reply to the previous request, a reply to another command, then the answer, twice
+        return b"".join(protocol.encode_frame(f) for f in (stale, wrong_command, right, right))
+
+    server, address = _fake_controller(answer)
+    try:
+        with _link(address) as link:
+            assert link.identify().model == "FAKE"
+            link.commit()  # the duplicate of the IDENTIFY reply arrives first: ignored, not taken for COMMIT's
+            assert link.stats.retries == 0
+    finally:
+        server.close()
+
+
+def test_a_controllers_settings_cannot_make_a_job_endless() -> None:
+    link = ControllerLink("loop://", POLICY, settings={"attempts": 10**9, "reply_timeout_s": 1e9})
+    assert link.attempts == 20 and link.reply_timeout_s == 30.0
+    link = ControllerLink("loop://", POLICY, settings={"attempts": "many", "reply_timeout_s": float("nan")})
+    assert link.attempts == 5 and link.reply_timeout_s == 0.25
