@@ -9,8 +9,8 @@ a worker thread:
    configuration, committed, is ``done`` without a write (re-running a job is idempotent);
 3. otherwise SET it and read it back: the configuration *and* the CRC of the waveform the controller
    plays must match what the map's beacon encodes;
-4. COMMIT, then read every verified channel again: only a channel that reads back the configuration,
-   committed, becomes ``done``. A channel that lost its value (a reboot between set and commit, a
+4. COMMIT (every :data:`COMMIT_BATCH` channels), then read every verified channel again: only a channel
+   that reads back the configuration, committed, becomes ``done`` (recorded after each batch). A channel that lost its value (a reboot between set and commit, a
    controller that acknowledged without applying) goes round again, at most :data:`ROUNDS` times,
    and otherwise ends ``failed`` with what it last read.
 
@@ -68,6 +68,9 @@ logger = logging.getLogger("app.provisioning")
 
 #: set → verify → commit → confirm rounds per LED before it is reported failed
 ROUNDS = 3
+#: channels set and verified per COMMIT: a reboot before a commit loses at most this many channels'
+#: work, and confirmed LEDs are recorded after each batch (a job killed mid-way keeps them)
+COMMIT_BATCH = 8
 #: most LED ids one job request may name
 MAX_REQUESTED_LEDS = 10_000
 #: how long a controller's run waits for another run's lease on it before its LEDs fail (s)
@@ -553,7 +556,29 @@ class ProvisioningRunner:
         *,
         first: bool,
     ) -> list[tuple[int, int, ChannelConfig]]:
-        """One set → verify → commit → confirm pass; returns the items to go round again."""
+        """One set → verify → commit → confirm pass over every item, :data:`COMMIT_BATCH` channels per
+        commit; returns the items to go round again."""
+        again: list[tuple[int, int, ChannelConfig]] = []
+        for start in range(0, len(items), COMMIT_BATCH):
+            try:
+                again += self._batch(link, items[start : start + COMMIT_BATCH], outcomes, first=first)
+            except ControllerError as error:
+                # the link gave up (timeouts or a lost connection after every retry) or the controller
+                # refused: what was confirmed stays confirmed; the rest fails with the reason, claiming nothing
+                self._fail_all({i: outcomes[i] for i, _, _ in items}, str(error))
+                return []
+        return again
+
+    def _batch(
+        self,
+        link: ControllerLink,
+        items: list[tuple[int, int, ChannelConfig]],
+        outcomes: dict[int, _Outcome],
+        *,
+        first: bool,
+    ) -> list[tuple[int, int, ChannelConfig]]:
+        """Set → verify → commit → confirm a few channels and record the confirmed ones at once (also when
+        the link fails part-way: then the error propagates after the write)."""
         confirmed: list[_Outcome] = []
         to_commit: list[tuple[int, int, ChannelConfig]] = []
         again: list[tuple[int, int, ChannelConfig]] = []
@@ -570,7 +595,7 @@ class ProvisioningRunner:
                     link.set_channel(channel, target)
                 except ControllerRejected as error:
                     outcome.status, outcome.reason = "failed", str(error)
-                    confirmed.append(outcome)  # a refusal is final: written with the round
+                    confirmed.append(outcome)  # a refusal of this configuration is final for this LED
                     continue
                 readback = link.read_channel(channel)
                 if _holds(readback, target, committed=False):
@@ -591,17 +616,8 @@ class ProvisioningRunner:
                     else:
                         outcome.reason = f"channel {channel} read back {_describe(readback)} after the commit"
                         again.append((item_id, channel, target))
-        except ControllerRejected as error:
+        finally:
             self._write(confirmed)
-            self._fail_all({i: outcomes[i] for i, _, _ in items}, str(error))
-            return []
-        except ControllerError as error:
-            # the link gave up (timeouts or a lost connection after every retry): what was confirmed
-            # stays confirmed; the rest fails with the reason, claiming nothing
-            self._write(confirmed)
-            self._fail_all({i: outcomes[i] for i, _, _ in items}, str(error))
-            return []
-        self._write(confirmed)
         return again
 
     # --- leases and writes ----------------------------------------------------------------------
