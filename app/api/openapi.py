@@ -83,6 +83,7 @@ OPERATION_IDS: dict[str, str] = {
     # fixes
     "camera_fix": "createCameraFix",
     "pd_fix": "createPdFix",
+    "stereo_fix": "createStereoFix",
     # navigation
     "get_paths": "getPathGraph",
     "put_paths": "replacePathGraph",
@@ -100,7 +101,7 @@ OPERATION_IDS: dict[str, str] = {
 }
 
 #: operationId -> name of the request-body schema FastAPI generates for it (``Body_<unique id>``)
-BODY_SCHEMA_NAMES: dict[str, str] = {"createCameraFix": "CameraFixUpload"}
+BODY_SCHEMA_NAMES: dict[str, str] = {"createCameraFix": "CameraFixUpload", "createStereoFix": "StereoFixUpload"}
 
 _DUPLICATE_NAME = "A {what} with this name already exists"
 #: what a service refuses beyond what the route's shape implies: operationId -> {status: why}. A status
@@ -144,6 +145,12 @@ SERVICE_ERRORS: dict[str, dict[int, str]] = {
         413: "Body over VLP_MAX_UPLOAD_BYTES, or an image over VLP_MAX_IMAGE_PIXELS",
     },
     "createPdFix": {404: "No such venue, or a measurement names an LED the venue does not have"},
+    "createStereoFix": {
+        404: "No such venue or stereo rig",
+        413: "Body over VLP_MAX_UPLOAD_BYTES, or an image over VLP_MAX_IMAGE_PIXELS",
+        422: "Invalid input: a field, a frame that does not decode, frames of different sizes or not the rig's "
+        "cameras' sizes, or capture times further apart than the rig's max_sync_skew_ms",
+    },
     "getPathGraph": {404: "No such venue, or it has no path graph yet"},
     "planRoute": {404: "No such venue or target LED, beacon or node, or the venue has no path graph"},
     "createProvisioningJob": {422: "Invalid input: a field, or an LED id that is not one of the venue's"},
@@ -269,12 +276,18 @@ def exactly_one_of(fields: tuple[str, ...]) -> dict[str, Any]:
 def _multipart_parts() -> dict[str, dict[str, type[BaseModel] | str]]:
     """operationId -> multipart part -> its JSON model, or the content types a file part may carry."""
     from app.api.schemas.camera_fixes import CameraFixRequest
+    from app.api.schemas.stereo_fixes import StereoFixRequest
 
     return {
         "createCameraFix": {
             "params": CameraFixRequest,
             "frame": "image/jpeg, image/png, application/octet-stream",
-        }
+        },
+        "createStereoFix": {
+            "params": StereoFixRequest,
+            "left": "image/jpeg, image/png",
+            "right": "image/jpeg, image/png",
+        },
     }
 
 

@@ -229,6 +229,8 @@ class StereoRig(TimestampMixin, Base):
     t_right_left_m: Mapped[list[float]] = mapped_column(JSON)
     #: rotation taking rig (left-camera) vectors to the IMU frame
     R_imu_rig: Mapped[list[list[float]]] = mapped_column(JSON)
+    #: a left and a right frame whose capture times differ by more than this are not a stereo pair (ms)
+    max_sync_skew_ms: Mapped[float] = mapped_column(Float, default=5.0, server_default="5.0")
 
     left_camera: Mapped[CameraProfile] = relationship(foreign_keys=[left_camera_id])
     right_camera: Mapped[CameraProfile] = relationship(foreign_keys=[right_camera_id])

@@ -233,6 +233,7 @@ EXPECTED_ROLE: dict[tuple[str, str], str] = {
     ("GET", "/v1/venues/{venue_id}/devices"): "viewer",
     ("POST", "/v1/venues/{venue_id}/tracks"): "device",
     ("POST", "/v1/venues/{venue_id}/provisioning"): "admin",
+    ("POST", "/v1/venues/{venue_id}/fixes/stereo"): "device",
     ("GET", "/v1/venues/{venue_id}/provisioning"): "admin",
     ("GET", "/v1/venues/{venue_id}/provisioning/{job_id}"): "admin",
     ("POST", "/v1/controllers/{controller_id}/identify"): "admin",

@@ -17,7 +17,8 @@ from app.api.deps import DbId, DeviceKey, SessionDep, SettingsDep
 from app.api.schemas.camera_fixes import CameraFixRequest
 from app.api.schemas.fixes import FixRead
 from app.api.schemas.pd_fixes import PdFixRequest
-from app.services import camera_fixes, pd_fixes, tracking
+from app.api.schemas.stereo_fixes import StereoFixRequest
+from app.services import camera_fixes, pd_fixes, stereo_fixes, tracking
 
 #: ``{venue_id:id}`` matches digits only, as on every venue route: a non-numeric venue id is 404
 router = APIRouter(prefix="/venues/{venue_id:id}/fixes", tags=["fixes"])
@@ -84,6 +85,53 @@ def _camera_params(request: CameraFixRequest) -> camera_fixes.CameraFixParams:
         raw_height_px=request.height_px, device_id=request.device_id, timestamp=request.timestamp,
         accuracy=accuracy, rotation_deg=request.rotation_deg,
     )  # fmt: skip
+
+
+@router.post(
+    "/stereo",
+    response_model=FixRead,
+    summary="Fix from a stereo pair (left + right frames) of ceiling LEDs and the IMU attitude",
+    description=(
+        "Multipart body with three parts: `left` and `right` (JPEG or PNG at the sizes of the rig's cameras) and "
+        "`params`, a JSON object (`StereoFixRequest`: `stereo_rig_id`, `imu`, optional `heard_beacons`, method "
+        "choices, capture timestamps). The position is the baseline midpoint's; the heading is the IMU's "
+        "corrected by the lamps. No lamp paired and identified is a 200 with `position: null` and the reason."
+    ),
+)
+def stereo_fix(
+    http_request: Request,
+    venue_id: DbId,
+    session: SessionDep,
+    settings: SettingsDep,
+    _key: DeviceKey,
+    left: Annotated[UploadFile, File(description="The left camera's frame: JPEG or PNG.")],
+    right: Annotated[UploadFile, File(description="The right camera's frame: JPEG or PNG.")],
+    params: Annotated[str, Form(description="The fix request as a JSON object (`StereoFixRequest`).")],
+) -> FixRead:
+    try:
+        request = StereoFixRequest.model_validate_json(params)
+    except ValidationError as error:
+        raise RequestValidationError(
+            [{**e, "loc": ("body", "params", *e["loc"])} for e in error.errors(include_url=False)]
+        ) from error
+    imu = request.imu
+    gravity = imu.gravity
+    fix = stereo_fixes.locate_from_pair(
+        session, venue_id, left.file.read(), right.file.read(),
+        stereo_fixes.StereoFixParams(
+            stereo_rig_id=request.stereo_rig_id,
+            imu=ImuReading(heading_deg=imu.heading_deg, pitch_deg=imu.pitch_deg, roll_deg=imu.roll_deg,
+                           gravity=None if gravity is None else (gravity[0], gravity[1], gravity[2])),
+            heading_sigma_deg=imu.heading_sigma_deg, tilt_sigma_deg=imu.tilt_sigma_deg,
+            heard_beacons=None if request.heard_beacons is None else tuple((b.scheme, b.value) for b in request.heard_beacons),
+            method=request.method, centre=request.centre, pixel_sigma_px=request.pixel_sigma_px,
+            left_timestamp_s=request.left_timestamp_s, right_timestamp_s=request.right_timestamp_s,
+            device_id=request.device_id,
+        ),
+        max_pixels=settings.max_image_pixels,
+    )  # fmt: skip
+    publish_fix(http_request, venue_id, fix)
+    return FixRead.from_fix(fix)
 
 
 @router.post(

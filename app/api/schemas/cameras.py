@@ -191,6 +191,13 @@ class CameraProfileRead(ReadModel):
     updated_at: datetime
 
 
+#: how far apart (ms) a stereo pair's left and right capture times may be
+SyncSkew = Annotated[
+    float,
+    Field(ge=0, le=1000, description="Most the left and right capture times of one pair may differ (ms)."),
+]
+
+
 class StereoRigCreate(InputModel):
     name: RecordName
     left_camera_id: RecordId
@@ -198,6 +205,7 @@ class StereoRigCreate(InputModel):
     R_right_left: RotationMatrix = Field(default_factory=lambda: [row[:] for row in IDENTITY])
     t_right_left_m: Baseline
     R_imu_rig: RotationMatrix = Field(default_factory=lambda: [row[:] for row in IDENTITY])
+    max_sync_skew_ms: SyncSkew = 5.0
 
 
 class StereoRigUpdate(UpdateModel):
@@ -207,6 +215,7 @@ class StereoRigUpdate(UpdateModel):
     R_right_left: RotationMatrix | None = None
     t_right_left_m: Baseline | None = None
     R_imu_rig: RotationMatrix | None = None
+    max_sync_skew_ms: SyncSkew | None = None
 
 
 class StereoRigRead(ReadModel):
@@ -217,5 +226,6 @@ class StereoRigRead(ReadModel):
     R_right_left: list[list[float]]
     t_right_left_m: list[float]
     R_imu_rig: list[list[float]]
+    max_sync_skew_ms: float
     created_at: datetime
     updated_at: datetime
