@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from app.algorithms.camera.detect import detect_lamps
 from app.algorithms.camera.intrinsics import ImuAttitude
-from app.algorithms.camera.pipeline import decode_blob
+from app.algorithms.camera.pipeline import decode_blob, longest_dark_rows
 from app.algorithms.camera.results import LedBlob
 from app.algorithms.fix import Fix, ObservedLed, make_fix
 from app.algorithms.stereo import position
@@ -93,13 +93,16 @@ def locate_stereo(
     """
     timings: dict[str, float] = {}
     method = f"stereo_{options.method}"
+    codebook = sorted({led.beacon for led in venue.leds if led.beacon is not None})
+    # the longest dark run inside one lamp, from the venue's beacons and the row time (as the camera
+    # pipeline does): two lamps one above the other along the readout then never close into one
+    dark_rows = None if options.row_time_s is None else longest_dark_rows(codebook, options.row_time_s)
     t0 = time.perf_counter()
-    left = _usable(detect_lamps(left_image).lamps)
-    right = _usable(detect_lamps(right_image).lamps)
+    left = _usable(detect_lamps(left_image, max_dark_rows=dark_rows).lamps)
+    right = _usable(detect_lamps(right_image, max_dark_rows=dark_rows).lamps)
     timings["detect_ms"] = (time.perf_counter() - t0) * 1e3
 
     t0 = time.perf_counter()
-    codebook = sorted({led.beacon for led in venue.leds if led.beacon is not None})
     decoded_left = _decode(left, options, codebook)
     decoded_right = _decode(right, options, codebook)
     timings["decode_ms"] = (time.perf_counter() - t0) * 1e3
