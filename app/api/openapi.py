@@ -101,7 +101,10 @@ OPERATION_IDS: dict[str, str] = {
 }
 
 #: operationId -> name of the request-body schema FastAPI generates for it (``Body_<unique id>``)
-BODY_SCHEMA_NAMES: dict[str, str] = {"createCameraFix": "CameraFixUpload", "createStereoFix": "StereoFixUpload"}
+BODY_SCHEMA_NAMES: dict[str, str] = {
+    "createCameraFix": "CameraFixUpload",
+    "createStereoFix": "StereoFixUpload",
+}
 
 _DUPLICATE_NAME = "A {what} with this name already exists"
 #: what a service refuses beyond what the route's shape implies: operationId -> {status: why}. A status
