@@ -19,9 +19,11 @@ app = typer.Typer(
 db_app = typer.Typer(help="Database migrations (Alembic).", no_args_is_help=True)
 keys_app = typer.Typer(help="API keys.", no_args_is_help=True)
 bench_app = typer.Typer(help="Benchmarks: print a table and write JSON.", no_args_is_help=True)
+calibrate_app = typer.Typer(help="Calibrate stereo rigs and store them.", no_args_is_help=True)
 app.add_typer(db_app, name="db")
 app.add_typer(keys_app, name="keys")
 app.add_typer(bench_app, name="bench")
+app.add_typer(calibrate_app, name="calibrate")
 
 DEFAULT_OPENAPI_PATH = Path(__file__).resolve().parents[1] / "openapi" / "openapi.json"
 
@@ -320,6 +322,17 @@ def bench_provision(
     provision.run(config, out)
 
 
+@bench_app.command("stereo")
+def bench_stereo(
+    smoke: Annotated[bool, typer.Option("--smoke", help="A tiny run (CI smoke test).")] = False,
+    out: Annotated[Path, typer.Option(help="JSON output file.")] = Path("bench-results/stereo.json"),
+) -> None:
+    """Stereo: Paper B's grid, magnet and ranging tests in simulation, Paper B's method against ours."""
+    from app.bench import stereo
+
+    stereo.run(stereo.STEREO_SMOKE if smoke else stereo.StereoBenchConfig(), out)
+
+
 @bench_app.command("report")
 def bench_report(
     results: Annotated[
@@ -467,6 +480,228 @@ def provision_command(
     engine.dispose()
     if failed:
         raise typer.Exit(1)
+
+
+@calibrate_app.command("stereo")
+def calibrate_stereo(
+    name: Annotated[
+        str, typer.Option(help="The rig's name; its cameras become 'NAME (left)', 'NAME (right)'.")
+    ],
+    row_time_us: Annotated[
+        float,
+        typer.Option(
+            "--row-time-us",
+            help="Both cameras' rolling-shutter row time (µs); chessboards do not measure it (the camera "
+            "profile's calibration endpoint does, from frames of a known lamp).",
+        ),
+    ],
+    left: Annotated[
+        str | None,
+        typer.Option(help="Glob of the left images, quoted: 'dir/left*.png' (paired in sorted order)."),
+    ] = None,
+    right: Annotated[
+        str | None, typer.Option(help="Glob of the right images, quoted: 'dir/right*.png'.")
+    ] = None,
+    pattern: Annotated[
+        str, typer.Option(help="Inner corners COLUMNSxROWS, e.g. 9x6 (squares − 1 each way).")
+    ] = "9x6",
+    square_mm: Annotated[float | None, typer.Option("--square-mm", help="Side of one square (mm).")] = None,
+    fix_k3: Annotated[bool, typer.Option("--fix-k3", help="Keep each lens's k3 at 0 (few images).")] = False,
+    from_file: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--from-file",
+            help="An OpenCV stereoCalibrate file (cv2.FileStorage YAML, JSON or XML) instead of images; "
+            "repeat it for separate intrinsics and extrinsics files.",
+        ),
+    ] = None,
+    translation_unit: Annotated[
+        str, typer.Option("--translation-unit", help="Unit of T in the file: m, or mm (mm squares).")
+    ] = "m",
+    image_size: Annotated[
+        str | None, typer.Option("--image-size", help="WIDTHxHEIGHT (px), for a file that gives none.")
+    ] = None,
+    imu_rotation: Annotated[
+        str | None,
+        typer.Option(
+            "--imu-rotation",
+            help="How the rig sits on the IMU: upward (optical axes up, image top forward) or identity. "
+            "Default: the file's R_imu_rig / T_imu_cam if it has one, else upward.",
+        ),
+    ] = None,
+    exposure_us: Annotated[
+        float | None, typer.Option("--exposure-us", help="Both cameras' exposure (µs).")
+    ] = None,
+    readout_axis: Annotated[
+        str, typer.Option("--readout-axis", help="rows, or columns (sideways sensor).")
+    ] = "rows",
+    max_sync_skew_ms: Annotated[
+        float | None,
+        typer.Option("--max-sync-skew-ms", help="Most a pair's capture times may differ (ms); default 5."),
+    ] = None,
+    output: Annotated[
+        Path | None, typer.Option("--output", help="Also write the calibration as OpenCV YAML (.json: JSON).")
+    ] = None,
+    database_url: DatabaseOption = None,
+) -> None:
+    """Calibrate a stereo rig from chessboard image pairs (or read an OpenCV file) and store it.
+
+    T is stored in metres with OpenCV's sign: p_right = R·p_left + T (a right camera on the +x side: T ≈ −x).
+    """
+    import glob
+    import os
+    from collections.abc import Iterator
+
+    import cv2
+    import numpy as np
+
+    from app.algorithms.stereo import calibration as stereo
+    from app.algorithms.stereo.rig import R_IMU_RIG_UPWARD
+    from app.errors import VlpError
+    from app.persistence.session import make_session_factory, session_scope
+    from app.services.stereo_calibration import store_stereo_calibration
+
+    def size_option(value: str, option: str) -> tuple[int, int]:
+        parts = value.lower().replace("×", "x").split("x")
+        if len(parts) != 2 or not all(p.strip().isdigit() and int(p) > 0 for p in parts):
+            raise typer.BadParameter(f"{option} must be two positive whole numbers AxB, got {value!r}")
+        return int(parts[0]), int(parts[1])
+
+    if imu_rotation not in (None, "upward", "identity"):
+        raise typer.BadParameter("--imu-rotation must be upward or identity")
+    if translation_unit not in ("m", "mm"):
+        raise typer.BadParameter("--translation-unit must be m or mm")
+    if readout_axis not in ("rows", "columns"):
+        raise typer.BadParameter("--readout-axis must be rows or columns")
+    from_images = left is not None or right is not None or square_mm is not None
+    if from_file and from_images:
+        raise typer.BadParameter("give either --from-file or --left/--right/--square-mm, not both")
+    if not from_file and (left is None or right is None or square_mm is None):
+        raise typer.BadParameter("give --left, --right and --square-mm (chessboard pairs), or --from-file")
+
+    calibration: stereo.StereoCalibration
+    try:
+        if from_file:
+            merged: dict[str, object] = {}
+            for path in from_file:
+                fmt = {".json": "json", ".xml": "xml", ".yaml": "yaml", ".yml": "yaml"}.get(
+                    path.suffix.lower()
+                )
+                try:
+                    text = path.read_text(encoding="utf-8-sig")
+                except (OSError, UnicodeDecodeError) as error:
+                    raise ValueError(f"cannot read {path}: {error}") from error
+                try:
+                    parsed = stereo.parse_opencv_storage(text, fmt=fmt)  # type: ignore[arg-type]
+                except ValueError as error:
+                    raise ValueError(f"{path}: {error}") from error
+                for key in parsed.keys() & merged.keys():
+                    raise ValueError(f"{key} is given in more than one of the files")
+                merged.update(parsed)
+            calibration = stereo.stereo_calibration_from_mapping(
+                merged,
+                translation_unit=translation_unit,  # type: ignore[arg-type]
+                image_size_px=None if image_size is None else size_option(image_size, "--image-size"),
+            )
+        else:
+            assert left is not None and right is not None and square_mm is not None
+            columns, rows = size_option(pattern, "--pattern")
+            left_paths = sorted(glob.glob(os.path.expanduser(left)))
+            right_paths = sorted(glob.glob(os.path.expanduser(right)))
+            for option, paths, given in (("--left", left_paths, left), ("--right", right_paths, right)):
+                if not paths:
+                    raise typer.BadParameter(f"{option}: no files match {given!r}")
+            if len(left_paths) != len(right_paths):
+                raise typer.BadParameter(
+                    f"{len(left_paths)} left and {len(right_paths)} right images: they are paired in sorted "
+                    "order, so there must be as many of each"
+                )
+
+            def greys(paths: list[str]) -> Iterator[np.ndarray]:
+                for path in paths:
+                    image = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+                    if image is None:
+                        raise ValueError(f"cannot read the image {path}")
+                    yield image
+
+            typer.echo(
+                f"{len(left_paths)} image pairs, board of {columns}×{rows} inner corners, {square_mm:g} mm"
+            )
+            result = stereo.calibrate_stereo_from_pairs(
+                greys(left_paths), greys(right_paths), (columns, rows), square_mm * 1e-3, fix_k3=fix_k3
+            )
+            for view in result.pairs:
+                shown = f"pair {view.index + 1}: {Path(left_paths[view.index]).name} + "
+                shown += f"{Path(right_paths[view.index]).name}: "
+                if view.used:
+                    errors = ""
+                    if view.left_rms_px is not None and view.right_rms_px is not None:
+                        errors = f" (RMS {view.left_rms_px:.3f} / {view.right_rms_px:.3f} px)"
+                    shown += "used" + errors + (f"; {view.reason}" if view.reason else "")
+                else:
+                    shown += f"not used: {view.reason}"
+                typer.echo(shown)
+            for role, views, rms in (
+                ("left", result.left_views, result.left_rms_px),
+                ("right", result.right_views, result.right_rms_px),
+            ):
+                if rms is not None:
+                    typer.echo(f"{role} camera: intrinsics from {views} images, RMS {rms:.3f} px")
+            if not result.success or result.calibration is None:
+                typer.echo(f"calibration failed: {result.reason}", err=True)
+                raise typer.Exit(1)
+            typer.echo(f"stereo: {result.pairs_used} pairs used, RMS {result.rms_px:.3f} px")
+            calibration = result.calibration
+    except ValueError as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(2) from None
+
+    centre_mm = ", ".join(f"{v * 1e3:.1f}" for v in calibration.right_centre_rig_m)
+    typer.echo(
+        f"baseline {calibration.baseline_m * 1e3:.1f} mm; the right camera at ({centre_mm}) mm in the left "
+        f"camera's frame; R turns {np.degrees(np.linalg.norm(cv2.Rodrigues(calibration.R)[0])):.2f}°"
+    )
+    if imu_rotation is not None:
+        R_imu_rig = R_IMU_RIG_UPWARD if imu_rotation == "upward" else np.eye(3)
+        typer.echo(f"IMU rotation: {imu_rotation}")
+    elif calibration.R_imu_rig is not None:
+        R_imu_rig = calibration.R_imu_rig
+        typer.echo("IMU rotation: from the file")
+    else:
+        R_imu_rig = R_IMU_RIG_UPWARD
+        typer.echo("IMU rotation: upward (the default; --imu-rotation sets it)")
+    if output is not None:
+        fmt_out = "json" if output.suffix.lower() == ".json" else "yaml"
+        written = stereo.StereoCalibration(
+            calibration.left, calibration.right, calibration.R, calibration.T_m, R_imu_rig=R_imu_rig
+        )
+        text = stereo.write_opencv_stereo_calibration(written, fmt=fmt_out)  # type: ignore[arg-type]
+        output.write_text(text)
+        typer.echo(f"wrote {output}")
+
+    engine = _engine(_settings(database_url))
+    try:
+        with session_scope(make_session_factory(engine)) as session:
+            try:
+                rig = store_stereo_calibration(
+                    session,
+                    calibration,
+                    name=name,
+                    row_time_us=row_time_us,
+                    R_imu_rig=R_imu_rig,
+                    exposure_us=exposure_us,
+                    readout_axis=readout_axis,  # type: ignore[arg-type]
+                    max_sync_skew_ms=max_sync_skew_ms,
+                )
+            except VlpError as error:
+                typer.echo(f"error: {error.detail}", err=True)
+                raise typer.Exit(2) from error
+            typer.echo(
+                f"stored stereo rig {rig.id} ({rig.name}) with camera profiles {rig.left_camera_id} (left) "
+                f"and {rig.right_camera_id} (right)"
+            )
+    finally:
+        engine.dispose()
 
 
 def render_openapi(spec: dict[str, object]) -> str:

@@ -89,7 +89,7 @@ _REGION = re.compile(
 
 
 def _renderers() -> dict[str, Callable[[dict[str, Any]], str]]:
-    from app.bench import camera, navigation, pd, provision, stream
+    from app.bench import camera, navigation, pd, provision, stereo, stream
 
     return {
         "camera": camera.render,
@@ -99,6 +99,7 @@ def _renderers() -> dict[str, Callable[[dict[str, Any]], str]]:
         "navigation": navigation.render,
         "stream": stream.render,
         "provision": provision.render,
+        "stereo": stereo.render,
     }
 
 

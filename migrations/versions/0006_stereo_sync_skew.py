@@ -21,7 +21,9 @@ depends_on: str | Sequence[str] | None = None
 
 
 def upgrade() -> None:
-    op.add_column("stereo_rig", sa.Column("max_sync_skew_ms", sa.Float(), server_default="5.0", nullable=False))
+    op.add_column(
+        "stereo_rig", sa.Column("max_sync_skew_ms", sa.Float(), server_default="5.0", nullable=False)
+    )
 
 
 def downgrade() -> None:

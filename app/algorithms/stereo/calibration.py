@@ -61,7 +61,8 @@ MIN_STEREO_PAIRS = 3
 #: a pair's board poses (left, right) imply a relative pose; pairs whose relative rotation differs from
 #: the consensus by more than this, or whose relative translation by more than
 #: :data:`PAIR_TRANSLATION_TOLERANCE` × the baseline (at least :data:`PAIR_TRANSLATION_FLOOR_M`), are set
-#: aside. Single-view poses scatter by ~0.1° and ~1 % of the baseline for a well-detected board; a
+#: aside. Single-view relative poses scatter by ≤ 0.1° and ≤ 0.5 % of the baseline with corners found to
+#: 0.03 px (the synthetic boards of the tests), about ten times that at a real board's 0.3 px; a
 #: mismatched pair or a 180°-flipped corner order is off by tens of degrees.
 PAIR_ROTATION_TOLERANCE_DEG = 3.0
 PAIR_TRANSLATION_TOLERANCE = 0.2
@@ -302,7 +303,8 @@ def parse_opencv_storage(text: str, *, fmt: FileFormat | None = None) -> dict[st
         value = _node_value(root, "")
     finally:
         storage.release()
-    assert isinstance(value, dict)
+    if not isinstance(value, dict):  # the whole document is one matrix
+        raise ValueError("the calibration file must hold a mapping of names to values at the top")
     return value
 
 
@@ -681,7 +683,8 @@ def _imu_rotation(top: _Keys) -> FloatArray | None:
 def write_opencv_stereo_calibration(
     calibration: StereoCalibration, *, fmt: Literal["yaml", "json"] = "yaml"
 ) -> str:
-    """The calibration as ``cv2.FileStorage`` writes it (K1 D1 K2 D2 R T in metres, imageSize, R_imu_rig).
+    """The calibration as ``cv2.FileStorage`` writes it: image_width, image_height, K1 D1 K2 D2, R, T (m)
+    and R_imu_rig (left/right sections with each image size when the cameras' sizes differ).
 
     :func:`load_opencv_stereo_calibration` reads it back (with ``translation_unit="m"``).
     """
