@@ -175,14 +175,20 @@ def bench_grid(config: StereoBenchConfig, *, realistic: bool) -> dict[str, Any]:
                         )
                         key = f"{mode}|{compass}|{method}|{centre}"
                         whole = sum(t.left.fully_inside and t.right.fully_inside for t in pair.truth)
-                        _record(
-                            cases.setdefault(key, {}),
-                            fix,
-                            pose.position_m,
-                            GRID_HEADING_DEG,
-                            len(leds),
-                            whole,
-                        )
+                        case = cases.setdefault(key, {})
+                        _record(case, fix, pose.position_m, GRID_HEADING_DEG, len(leds), whole)
+                        if mode == "single" and fix.success and fix.position_m is not None:
+                            # Paper B eq. 4: with one lamp the planar error is |l_h| · δψ (δψ the compass error)
+                            l_h = float(np.hypot(*(leds[0].position_world_m - pose.position_m)[:2]))
+                            compass_error = geometry.angle_diff_deg(
+                                attitude.heading_deg or 0.0, GRID_HEADING_DEG
+                            )
+                            case.setdefault("eq4_predicted_m", []).append(
+                                l_h * math.radians(abs(compass_error))
+                            )
+                            case.setdefault("eq4_measured_m", []).append(
+                                float(np.hypot(*(fix.position_m - pose.position_m)[:2]))
+                            )
     return {
         "points": len(_grid_points(config.grid_n)) * repeats,
         "cases": {k: _summary(v) for k, v in cases.items()},
@@ -226,6 +232,8 @@ def _summary(case: dict[str, list[Any]]) -> dict[str, Any]:
         "heading_error_deg": summarize(case.get("heading_error_deg", [])),
         "coverage": float(np.mean(covered)) if covered else None,
         "no_fix_reasons": sorted({r[:80] for r in reasons})[:5],
+        "eq4_predicted_xy_m": summarize(case.get("eq4_predicted_m", [])),
+        "eq4_measured_xy_m": summarize(case.get("eq4_measured_m", [])),
     }
 
 
@@ -239,13 +247,15 @@ def render_grid(section: dict[str, Any], title: str) -> str:
             f"{case['fix_rate'] * 100:.0f} %", case["fixes_with_fewer_lamps"],
             fmt(e["mean"], 100, 2), fmt(e["p95"], 100, 2), fmt(e["max"], 100, 2), fmt(h["mean"], 1, 2), fmt(h["max"], 1, 2),
             "—" if case["coverage"] is None else f"{case['coverage'] * 100:.0f} %",
+            "—" if case["eq4_predicted_xy_m"]["n"] == 0
+            else f"{fmt(case['eq4_measured_xy_m']['mean'], 100, 1)} / {fmt(case['eq4_predicted_xy_m']['mean'], 100, 1)}",
         ])  # fmt: skip
     return table(
         f"{title}: 5 × 5 points over 2 × 2 m, 2.6 m below Paper B's lamp pair (0.6 m apart), 1280 × 720 "
         f"({section['points']} pairs per row; errors in cm and heading in degrees over the fixes from every lamp; "
         "coverage = xy error ≤ accuracy_m)",
         ["LEDs", "compass", "method", "centre", "all lamps whole in view", "fixes", "of them from fewer lamps", "3-D mean", "3-D 95 %", "3-D max", "heading mean",
-         "heading max", "coverage"],
+         "heading max", "coverage", "single: xy mean / eq. 4 (cm)"],
         rows,
     )  # fmt: skip
 
@@ -261,14 +271,16 @@ def bench_ranging(config: StereoBenchConfig) -> dict[str, Any]:
         rig = paper_b_rig(width, height)
         venue = _venue([lamp], None, 0.002)
         for depth_m, paper_cm in zip(RANGING_DEPTHS_M, paper, strict=True):
-            depth_errors, centre_errors = [], []
-            for _ in range(config.ranging_trials):
+            depth_errors, centre_errors, realistic_errors = [], [], []
+            for trial in range(2 * config.ranging_trials):
+                realistic = trial % 2 == 1
                 # the lamp straight above the baseline midpoint, ± a few cm so centres fall anywhere on the grid
                 jitter = rng.uniform(-0.05, 0.05, 2)
                 pose = stereo_sim.StereoPose(
                     np.array([lamp.position_world_m[0] + jitter[0], lamp.position_world_m[1] + jitter[1], lamp.position_world_m[2] - depth_m])
                 )  # fmt: skip
-                pair = stereo_sim.simulate_stereo_pair(rig, [lamp], pose, rng=rng)
+                sim_options = realistic_options(rng) if realistic else None
+                pair = stereo_sim.simulate_stereo_pair(rig, [lamp], pose, options=sim_options, rng=rng)
                 fix = locate_stereo(
                     pair.left.image, pair.right.image, rig, venue, pose.attitude,
                     StereoOptions(heard_beacons=((lamp.beacon_scheme, lamp.beacon_value),), row_time_s=ROW_TIME_S,
@@ -276,6 +288,9 @@ def bench_ranging(config: StereoBenchConfig) -> dict[str, Any]:
                 )  # fmt: skip
                 used = [o for o in fix.leds if o.pixel_u_px is not None]
                 if not fix.success or fix.position_m is None or not used or not pair.truth:
+                    continue
+                if realistic:
+                    realistic_errors.append(float(fix.position_m[2] - pose.position_m[2]))
                     continue
                 depth_errors.append(float(fix.position_m[2] - pose.position_m[2]))
                 truth = pair.truth[0]
@@ -288,6 +303,8 @@ def bench_ranging(config: StereoBenchConfig) -> dict[str, Any]:
                 "two_sigma_m": 2 * float(np.std(depth_errors)) if len(depth_errors) > 1 else None,
                 "bias_m": float(np.mean(depth_errors)) if depth_errors else None,
                 "centre_sigma_px": sigma_c, "z2_law_two_sigma_m": law_2sigma, "paper_b_two_sigma_cm": paper_cm,
+                "realistic_n": len(realistic_errors),
+                "realistic_two_sigma_m": 2 * float(np.std(realistic_errors)) if len(realistic_errors) > 1 else None,
             })  # fmt: skip
     return {"rows": rows, "trials": config.ranging_trials}
 
@@ -302,12 +319,14 @@ def render_ranging(section: dict[str, Any]) -> str:
             fmt(r["z2_law_two_sigma_m"], 100, 2),
             fmt(r["centre_sigma_px"], 1, 3),
             fmt(r["bias_m"], 100, 2),
+            fmt(r["realistic_two_sigma_m"], 100, 2),
             fmt(r["paper_b_two_sigma_cm"], 1, 1),
         ]
         for r in section["rows"]
     ]
     return table(
-        f"Ranging: 2σ depth error, one lamp straight above ({section['trials']} pairs each); Z² law = 2·√2·σ_c·Z²/(f·B)",
+        f"Ranging: 2σ depth error, one lamp straight above ({section['trials']} pairs each, and as many with a "
+        "drawn real-phone image formation); Z² law = 2·√2·σ_c·Z²/(f·B)",
         [
             "resolution",
             "depth m",
@@ -316,6 +335,7 @@ def render_ranging(section: dict[str, Any]) -> str:
             "2σ cm (Z² law)",
             "centre σ_c px",
             "bias cm",
+            "2σ cm, realistic frames",
             "Paper B 2σ cm",
         ],
         rows,
