@@ -110,3 +110,17 @@ def test_every_accepted_beacon_has_a_waveform_and_the_next_value_is_refused(sche
     if scheme != "tone":  # the Manchester encoders refuse ids their format cannot carry
         with pytest.raises(ValueError):
             waveform.waveform_for_beacon(scheme, high + 1)
+
+
+def test_a_number_where_a_flag_belongs_is_refused() -> None:
+    """`"apply": 0` would read as false in pydantic's lax mode; a body that sends a number meant something else."""
+    from pydantic import ValidationError as _ValidationError
+
+    from app.api.schemas.pd_fixes import CalibrationRequest
+
+    survey = [{"x_m": 1, "y_m": 1, "z_m": 0, "measurements": [{"beacon": {"scheme": "manchester", "value": 1},
+                                                               "power": 1e-6}]}] * 3  # fmt: skip
+    for value in (0, 1, 0.0):
+        with pytest.raises(_ValidationError, match="must be true or false, not a number"):
+            CalibrationRequest.model_validate({"survey": survey, "apply": value})
+    assert CalibrationRequest.model_validate({"survey": survey, "apply": False}).apply is False

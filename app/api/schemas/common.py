@@ -85,8 +85,9 @@ class InputModel(BaseModel):
     controller's ``settings``) is checked against :mod:`app.services.text_rules` as received, before
     whitespace is stripped: single-line text refuses every control character, free text (a field
     annotated with :data:`FREE_TEXT`) allows tab, line feed and carriage return. A boolean where a
-    number belongs (``"size_x_m": true``) is refused too, where pydantic would read it as 1. Both checks
-    are this one validator, inherited by every request schema.
+    number belongs (``"size_x_m": true``) is refused too, where pydantic would read it as 1, and so is a
+    number where a flag belongs (``"apply": 0``). These checks are this one validator, inherited by every
+    request schema.
     """
 
     model_config = ConfigDict(
@@ -112,6 +113,11 @@ class InputModel(BaseModel):
             return data
         rules = field_rules(cls)
         refused = []
+        for key in flag_fields(cls).intersection(data):
+            # a number where a flag belongs (``"apply": 0``) is refused, where pydantic would read it as false
+            if type(data[key]) in (int, float):
+                error = PydanticCustomError("number_for_boolean", "must be true or false, not a number")
+                refused.append(InitErrorDetails(type=error, loc=(key,), input=data[key]))
         for key, value in data.items():
             kind = type(value)
             if kind is float or kind is int or value is None:
@@ -200,6 +206,18 @@ def field_rules(model: type[BaseModel]) -> dict[str, FieldRule]:
             if isinstance(key, str):
                 rules[key] = rule
     return rules
+
+
+@cache
+def flag_fields(model: type[BaseModel]) -> frozenset[str]:
+    """The body keys of ``model`` whose fields hold only a boolean (or None): numbers are refused there."""
+    keys: set[str] = set()
+    for name, field in model.model_fields.items():
+        parts = _annotation_parts((field.annotation, *field.metadata))
+        leaf_types = {p for p in parts if isinstance(p, type) and not get_args(p)}
+        if bool in leaf_types and leaf_types <= {bool, type(None)}:
+            keys.update(k for k in {name, field.alias or name} if isinstance(k, str))
+    return frozenset(keys)
 
 
 def _publish_rules(schema: dict[str, Any], model: type[BaseModel]) -> None:
