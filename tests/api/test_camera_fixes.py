@@ -192,3 +192,35 @@ def test_a_50_megapixel_phone_jpeg_passes(client: TestClient, keys: Keys, room: 
     )
     assert response.status_code == 200, response.text
     assert response.json()["position"] is None and response.json()["no_fix_reason"]
+
+
+def test_camera_frames_on_a_device_stream(client: TestClient, keys: Keys, room: dict) -> None:
+    """A JSON header then the frame as one binary message: the same fix as over REST, tracked and in order."""
+    image, truth = simulate(11, (1.2, 1.3, 1.1), heading_deg=30.0)
+    params = {
+        "camera_profile_id": room["profile"]["id"],
+        "imu": {"heading_deg": compass(31.0), "pitch_deg": 0, "roll_deg": 0},
+    }
+    venue_id = room["venue"]["id"]
+    with client.websocket_connect(
+        f"/v1/venues/{venue_id}/stream?device_id=phone-1", headers=keys.device
+    ) as ws:
+        ws.send_json({"type": "camera", "params": params})
+        ws.send_bytes(png(image))
+        reply = ws.receive_json()
+        assert reply["type"] == "fix" and reply["seq"] == 1 and reply["location"]["provider_id"] == "phone-1"
+        position = np.array([reply["fix"]["position"][k] for k in ("x_m", "y_m", "z_m")])
+        assert np.linalg.norm(position - truth) < TOLERANCE_M
+        # a bad header still consumes its frame: the stream stays in step
+        ws.send_json({"type": "camera", "params": {**params, "decoder": "magic"}})
+        ws.send_bytes(png(image))
+        bad = ws.receive_json()
+        assert bad["type"] == "error" and bad["status"] == 422
+        ws.send_json({"type": "camera", "params": params})
+        ws.send_bytes(b"not an image")
+        assert ws.receive_json()["status"] == 422
+        ws.send_bytes(png(image))  # a frame without a header
+        assert "binary message must follow" in ws.receive_json()["detail"]
+        ws.send_json({"type": "camera", "params": params})
+        ws.send_bytes(png(image))
+        assert ws.receive_json()["type"] == "fix"

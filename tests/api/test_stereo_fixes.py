@@ -125,3 +125,30 @@ def test_bad_pairs_are_clear_problems(client: TestClient, keys: Keys, rig_venue:
     dark = _png(np.zeros_like(pair.left.image))
     nothing = _post(client, keys, venue_id, dark, dark, params).json()
     assert nothing["position"] is None and "no identified lamp" in nothing["no_fix_reason"]
+
+
+def test_stereo_pairs_on_a_device_stream(client: TestClient, keys: Keys, rig_venue: tuple[int, int]) -> None:
+    venue_id, rig_id = rig_venue
+    truth = np.array([1.6, 1.3, stereo_sim.PAPER_B_RIG_HEIGHT_M])
+    pair = stereo_sim.simulate_stereo_pair(RIG, LEDS, stereo_sim.StereoPose(truth, heading_deg=10.0),
+                                           rng=np.random.default_rng(9))  # fmt: skip
+    left, right = _png(pair.left.image), _png(pair.right.image)
+    heard = [{"scheme": "manchester", "value": 1}, {"scheme": "manchester", "value": 2}]
+    params = {
+        "stereo_rig_id": rig_id,
+        "imu": {"heading_deg": 12.0, "pitch_deg": 0.0, "roll_deg": 0.0},
+        "heard_beacons": heard,
+    }
+    with client.websocket_connect(
+        f"/v1/venues/{venue_id}/stream?device_id=robot-9", headers=keys.device
+    ) as ws:
+        ws.send_json({"type": "stereo", "params": params, "left_bytes": len(left)})
+        ws.send_bytes(left + right)
+        reply = ws.receive_json()
+        assert reply["type"] == "fix", reply
+        position = np.array([reply["fix"]["position"][axis] for axis in ("x_m", "y_m", "z_m")])
+        assert float(np.linalg.norm(position - truth)) < TOLERANCE_M
+        assert reply["location"]["provider_id"] == "robot-9"
+        ws.send_json({"type": "stereo", "params": params, "left_bytes": len(left) + len(right)})
+        ws.send_bytes(left + right)
+        assert "left_bytes" in ws.receive_json()["detail"]

@@ -63,6 +63,29 @@ def camera_fix(
     return FixRead.from_fix(fix)
 
 
+def stereo_params_from(request: StereoFixRequest) -> stereo_fixes.StereoFixParams:
+    """The service's parameters of a stereo fix request (REST and device streams)."""
+    imu = request.imu
+    gravity = imu.gravity
+    heard = (
+        None if request.heard_beacons is None else tuple((b.scheme, b.value) for b in request.heard_beacons)
+    )
+    return stereo_fixes.StereoFixParams(
+        stereo_rig_id=request.stereo_rig_id,
+        imu=ImuReading(heading_deg=imu.heading_deg, pitch_deg=imu.pitch_deg, roll_deg=imu.roll_deg,
+                       gravity=None if gravity is None else (gravity[0], gravity[1], gravity[2])),
+        heading_sigma_deg=imu.heading_sigma_deg, tilt_sigma_deg=imu.tilt_sigma_deg, heard_beacons=heard,
+        method=request.method, centre=request.centre, pixel_sigma_px=request.pixel_sigma_px,
+        left_timestamp_s=request.left_timestamp_s, right_timestamp_s=request.right_timestamp_s,
+        device_id=request.device_id,
+    )  # fmt: skip
+
+
+def camera_params_from(request: CameraFixRequest) -> camera_fixes.CameraFixParams:
+    """The service's parameters of a camera fix request (REST and device streams)."""
+    return _camera_params(request)
+
+
 def _camera_params(request: CameraFixRequest) -> camera_fixes.CameraFixParams:
     camera = None if request.camera is None else CameraSpec.from_profile(request.camera)
     imu = None
@@ -114,20 +137,8 @@ def stereo_fix(
         raise RequestValidationError(
             [{**e, "loc": ("body", "params", *e["loc"])} for e in error.errors(include_url=False)]
         ) from error
-    imu = request.imu
-    gravity = imu.gravity
     fix = stereo_fixes.locate_from_pair(
-        session, venue_id, left.file.read(), right.file.read(),
-        stereo_fixes.StereoFixParams(
-            stereo_rig_id=request.stereo_rig_id,
-            imu=ImuReading(heading_deg=imu.heading_deg, pitch_deg=imu.pitch_deg, roll_deg=imu.roll_deg,
-                           gravity=None if gravity is None else (gravity[0], gravity[1], gravity[2])),
-            heading_sigma_deg=imu.heading_sigma_deg, tilt_sigma_deg=imu.tilt_sigma_deg,
-            heard_beacons=None if request.heard_beacons is None else tuple((b.scheme, b.value) for b in request.heard_beacons),
-            method=request.method, centre=request.centre, pixel_sigma_px=request.pixel_sigma_px,
-            left_timestamp_s=request.left_timestamp_s, right_timestamp_s=request.right_timestamp_s,
-            device_id=request.device_id,
-        ),
+        session, venue_id, left.file.read(), right.file.read(), stereo_params_from(request),
         max_pixels=settings.max_image_pixels,
     )  # fmt: skip
     publish_fix(http_request, venue_id, fix)

@@ -1,7 +1,10 @@
 """Live positioning: device streams and watchers (WebSocket, SSE), devices' recent fixes, batch tracks.
 
 * ``WS /v1/venues/{venue_id}/stream`` — a device (key role ``device``) sends JSON messages
-  ``{"type": "pd", …PdFixRequest…}`` and ``{"type": "imu", "heading_deg", "speed_m_s", "sigma_m_s"}`` and
+  ``{"type": "pd", …PdFixRequest…}``, ``{"type": "camera", "params": {…CameraFixRequest…}}`` followed by one
+  binary message (the frame), ``{"type": "stereo", "params": {…StereoFixRequest…}, "left_bytes": n}`` followed
+  by one binary message (the left frame's n bytes, then the right frame's), and
+  ``{"type": "imu", "heading_deg", "speed_m_s", "sigma_m_s"}``, and
   gets back, in order, ``{"type": "fix", "seq", "fix": <Fix>, "location": <Location>}`` (the raw fix and the
   tracked state) or ``{"type": "error", "seq", "status", "detail"}`` for a bad message (the stream stays
   open). ``device_id`` is the stream's (query ``device_id``).
@@ -24,7 +27,7 @@ import asyncio
 import itertools
 import json
 import math
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from typing import Any
 
 import anyio.to_thread
@@ -33,16 +36,19 @@ from fastapi.responses import StreamingResponse
 from pydantic import ValidationError
 from starlette.datastructures import Headers
 
+from app.algorithms.fix import Fix
 from app.api.auth_gate import presented_key
 from app.api.deps import DbId, DeviceKey, ViewerKey
 from app.api.problems import status_for
-from app.api.routes.fixes import pd_params_from
+from app.api.routes.fixes import camera_params_from, pd_params_from, stereo_params_from
+from app.api.schemas.camera_fixes import CameraFixRequest
 from app.api.schemas.fixes import FixRead
 from app.api.schemas.live import DeviceRead, DevicesRead, TrackRequest, TrackResponse
 from app.api.schemas.pd_fixes import PdFixRequest
+from app.api.schemas.stereo_fixes import StereoFixRequest
 from app.errors import InvalidInput, VlpError
 from app.persistence.session import session_scope
-from app.services import api_keys, pd_fixes, tracking, venues
+from app.services import api_keys, camera_fixes, pd_fixes, stereo_fixes, tracking, venues
 from app.services.broker import Broker, Subscription, venue_topic
 
 router = APIRouter(tags=["live"])
@@ -276,54 +282,132 @@ async def device_stream(
     app = websocket.app
     factory = app.state.session_factory
     tracks: tracking.DeviceTracks = app.state.tracks
+    settings = app.state.settings
     seq = 0
+
+    async def reply_error(status: int, detail: Any) -> None:
+        await websocket.send_json({"type": "error", "seq": seq, "status": status, "detail": detail})
+
+    async def receive() -> str | bytes:
+        raw = await websocket.receive()
+        if raw["type"] == "websocket.disconnect":
+            raise WebSocketDisconnect(raw.get("code", 1000))
+        if raw.get("bytes") is not None:
+            return bytes(raw["bytes"])
+        return str(raw.get("text") or "")
+
+    async def solve_and_reply(solve: Callable[[], Fix]) -> None:
+        def run() -> tuple[Any, Any]:
+            fix = solve()
+            location = tracking.publish_fix(app.state.broker, tracks, venue_id, fix)
+            return FixRead.from_fix(fix).model_dump(mode="json"), location
+
+        try:
+            fix_json, location = await anyio.to_thread.run_sync(run)
+        except VlpError as error:
+            await reply_error(status_for(error), error.detail)
+            return
+        await websocket.send_json({"type": "fix", "seq": seq, "fix": fix_json, "location": location})
+
     try:
         while True:
-            try:
-                message = await websocket.receive_json()
-            except ValueError:
-                await websocket.send_json(
-                    {"type": "error", "seq": seq, "status": 422, "detail": "messages must be JSON"}
+            raw = await receive()
+            seq += 1
+            if isinstance(raw, bytes):
+                await reply_error(
+                    422, 'a binary message must follow a {"type": "camera" | "stereo", …} header'
                 )
                 continue
-            seq += 1
+            try:
+                message = json.loads(raw)
+            except ValueError:
+                await reply_error(422, "messages must be JSON")
+                continue
             kind = message.get("type") if isinstance(message, dict) else None
             if kind == "pd":
                 body = {k: v for k, v in message.items() if k != "type"}
                 try:
                     request = PdFixRequest.model_validate({**body, "device_id": device_id})
                 except ValidationError as error:
-                    await websocket.send_json({"type": "error", "seq": seq, "status": 422,
-                                               "detail": error.errors(include_url=False, include_context=False)})  # fmt: skip
+                    await reply_error(422, error.errors(include_url=False, include_context=False))
                     continue
 
-                def solve(request: PdFixRequest = request) -> Any:
-                    params = pd_params_from(request, device_id)
+                def solve_pd(request: PdFixRequest = request) -> Fix:
                     with session_scope(factory) as session:
-                        fix = pd_fixes.locate_from_pd(session, venue_id, params)
-                    location = tracking.publish_fix(app.state.broker, tracks, venue_id, fix)
-                    return FixRead.from_fix(fix).model_dump(mode="json"), location
+                        return pd_fixes.locate_from_pd(session, venue_id, pd_params_from(request, device_id))
 
-                try:
-                    fix_json, location = await anyio.to_thread.run_sync(solve)
-                except VlpError as error:
-                    await websocket.send_json(
-                        {"type": "error", "seq": seq, "status": status_for(error), "detail": error.detail}
+                await solve_and_reply(solve_pd)
+            elif kind in ("camera", "stereo"):
+                # the frame(s) follow as the next, binary, message (read even when the header is bad, so
+                # the stream stays in step)
+                payload = await receive()
+                if not isinstance(payload, bytes):
+                    await reply_error(
+                        422, f"a {kind} header must be followed by one binary message with the frame bytes"
                     )
                     continue
-                await websocket.send_json({"type": "fix", "seq": seq, "fix": fix_json, "location": location})
+                if len(payload) > settings.max_upload_bytes:
+                    await reply_error(413, f"frames of {len(payload)} bytes exceed VLP_MAX_UPLOAD_BYTES")
+                    continue
+                params = message.get("params")
+                try:
+                    if kind == "camera":
+                        camera_request = CameraFixRequest.model_validate(
+                            {**(params or {}), "device_id": device_id}
+                        )
+                    else:
+                        stereo_request = StereoFixRequest.model_validate(
+                            {**(params or {}), "device_id": device_id}
+                        )
+                except (ValidationError, TypeError) as error:
+                    detail = error.errors(include_url=False, include_context=False) if isinstance(error, ValidationError) else str(error)  # fmt: skip
+                    await reply_error(422, detail)
+                    continue
+                if kind == "camera":
+
+                    def solve_camera(
+                        request: CameraFixRequest = camera_request, frame: bytes = payload
+                    ) -> Fix:
+                        with session_scope(factory) as session:
+                            return camera_fixes.locate_from_upload(
+                                session, venue_id, frame, camera_params_from(request),
+                                max_pixels=settings.max_image_pixels,
+                            )  # fmt: skip
+
+                    await solve_and_reply(solve_camera)
+                    continue
+                left_bytes = message.get("left_bytes")
+                if (
+                    not isinstance(left_bytes, int)
+                    or isinstance(left_bytes, bool)
+                    or not 0 < left_bytes < len(payload)
+                ):
+                    await reply_error(
+                        422, "left_bytes: the length of the left frame at the start of the binary message"
+                    )
+                    continue
+
+                def solve_stereo(
+                    request: StereoFixRequest = stereo_request, pair: bytes = payload, cut: int = left_bytes
+                ) -> Fix:
+                    with session_scope(factory) as session:
+                        return stereo_fixes.locate_from_pair(
+                            session, venue_id, pair[:cut], pair[cut:], stereo_params_from(request),
+                            max_pixels=settings.max_image_pixels,
+                        )  # fmt: skip
+
+                await solve_and_reply(solve_stereo)
             elif kind == "imu":
                 try:
                     state = tracks.observe_velocity(venue_id, device_id, float(message["heading_deg"]),
                                                     float(message["speed_m_s"]), float(message.get("sigma_m_s", 0.1)))  # fmt: skip
                 except (KeyError, TypeError, ValueError) as error:
-                    await websocket.send_json(
-                        {"type": "error", "seq": seq, "status": 422, "detail": f"imu: {error}"}
-                    )
+                    await reply_error(422, f"imu: {error}")
                     continue
                 await websocket.send_json({"type": "state", "seq": seq, "tracked": state is not None})
             else:
-                await websocket.send_json({"type": "error", "seq": seq, "status": 422,
-                                           "detail": "unknown message type: send {\"type\": \"pd\", …} or {\"type\": \"imu\", …}"})  # fmt: skip
+                await reply_error(
+                    422, 'unknown message type: send {"type": "pd" | "camera" | "stereo" | "imu", …}'
+                )
     except WebSocketDisconnect:
         return
