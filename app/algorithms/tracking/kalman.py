@@ -29,7 +29,8 @@ Measurements:
 
 An epoch without any measurement only predicts: the covariance grows honestly (Q), so a bridged gap keeps
 the truth inside the 95 % ellipse. After :attr:`TrackerParams.max_gap_s` without an accepted fix the track
-restarts from the next fix.
+restarts from the next fix; after :attr:`TrackerParams.max_rejected_in_row` rejected fixes it restarts from
+the next fix that agrees with the last rejected one (scattered wrong fixes never restart it).
 
 The same filter smooths a whole trajectory: :func:`track` runs it forward and then the Rauch–Tung–Striebel
 smoother backward (Rauch, Tung & Striebel 1965): sₖ|N = sₖ|ₖ + Cₖ (sₖ₊₁|N − sₖ₊₁|ₖ), Cₖ = Pₖ|ₖ Fᵀ Pₖ₊₁|ₖ⁻¹.
@@ -57,9 +58,13 @@ class TrackerParams:
     accel_sigma_m_s2: float = 0.2  #: σ_a of the white-acceleration model (m/s²)
     height_rate_sigma_m: float = 0.05  #: z random walk: variance grows by this² per second
     gate_p_value: float = 1e-3  #: a fix whose d² has a χ²(2) p-value below this is an outlier
-    #: after this many gated fixes in a row the track is wrong (a turn the motion model did not foresee, a
-    #: bad fix it followed): it restarts from the next fix instead of rejecting fixes until max_gap_s
+    #: after this many gated fixes in a row the track may be wrong (a turn the motion model did not foresee,
+    #: a bad fix it followed): it restarts from the next fix *that agrees with the last rejected one* (two
+    #: fixes a plausible move apart, so the rejected ones are the truth and the track the outlier), instead
+    #: of rejecting fixes until max_gap_s; a run of scattered wrong fixes restarts nothing
     max_rejected_in_row: int = 3
+    #: fastest plausible move between two agreeing rejected fixes (m/s), for the restart test above
+    restart_speed_m_s: float = 2.0
     max_gap_s: float = 30.0  #: without an accepted fix for longer, the track restarts
     initial_speed_sigma_m_s: float = 1.0  #: σ of each velocity component at a new track
 
@@ -94,6 +99,8 @@ class TrackState:
     updates: int = 0  #: fixes accepted so far
     rejected: int = 0  #: fixes rejected by the gate so far
     rejected_run: int = 0  #: fixes rejected in a row (the track, not the fixes, may be wrong)
+    #: the last fix the gate rejected: (t_s, position (3,), covariance (3, 3)), for the restart test
+    last_rejected: tuple[float, FloatArray, FloatArray] | None = field(default=None, repr=False)
 
     @property
     def position_m(self) -> FloatArray:
@@ -215,6 +222,24 @@ def update_velocity(state: TrackState, heading_deg: float, speed_m_s: float, sig
     return replace(state, s=s, P=0.5 * (P + P.T))
 
 
+def _agrees_with_last_rejected(
+    state: TrackState, t_s: float, position_m: ArrayLike, covariance_m2: ArrayLike, params: TrackerParams
+) -> bool:
+    """A new fix and the last rejected one are one place (d² within the gate), allowing a move of up to
+    ``restart_speed_m_s`` between them: then the rejected run is the truth and the track is restarted."""
+    if state.last_rejected is None:
+        return False
+    t_prev, p_prev, cov_prev = state.last_rejected
+    # a move of restart_speed · Δt alone reaches the gate: the allowance's σ is that move over √gate
+    move_var = (params.restart_speed_m_s * max(float(t_s) - t_prev, 0.0)) ** 2 / params.gate_d2
+    S = np.asarray(covariance_m2, float)[:2, :2] + cov_prev[:2, :2] + move_var * np.eye(2)
+    r = np.asarray(position_m, float)[:2] - p_prev[:2]
+    try:
+        return float(r @ np.linalg.solve(S, r)) <= params.gate_d2
+    except np.linalg.LinAlgError:
+        return False
+
+
 def step(
     state: TrackState | None,
     t_s: float,
@@ -233,7 +258,12 @@ def step(
     """
     have_fix = position_m is not None and covariance_m2 is not None
     stale = state is not None and (
-        float(t_s) - state.last_fix_t_s > params.max_gap_s or state.rejected_run >= params.max_rejected_in_row
+        float(t_s) - state.last_fix_t_s > params.max_gap_s
+        or (
+            state.rejected_run >= params.max_rejected_in_row
+            and have_fix
+            and _agrees_with_last_rejected(state, t_s, position_m, covariance_m2, params)  # type: ignore[arg-type]
+        )
     )
     if state is None or (have_fix and stale):
         if not have_fix:
@@ -246,7 +276,9 @@ def step(
         if d2 <= gate:
             updated = update_fix(predicted, position_m, covariance_m2, t_s)  # type: ignore[arg-type]
             return StepResult(replace(updated, rejected_run=0), True, d2)
-        return StepResult(replace(predicted, rejected=predicted.rejected + 1, rejected_run=predicted.rejected_run + 1),
+        last = (float(t_s), np.asarray(position_m, float), np.asarray(covariance_m2, float))
+        return StepResult(replace(predicted, rejected=predicted.rejected + 1, rejected_run=predicted.rejected_run + 1,
+                                  last_rejected=last),
                           False, d2, f"fix rejected by the gate (d² = {d2:.1f} > {gate:.1f})")  # fmt: skip
     if candidates_m and candidate_covariance_m2 is not None:
         scored = [

@@ -83,3 +83,27 @@ def test_a_known_height_sets_z_and_prediction_only_grows_the_covariance():
         start_track(0.0, [np.nan, 0, 0], np.eye(3))
     with pytest.raises(ValueError):
         TrackerParams(gate_p_value=0.0)
+
+
+def test_scattered_wrong_fixes_never_restart_the_track_but_agreeing_ones_do():
+    """After 3 rejected fixes the track restarts only from a fix that agrees with the last rejected one.
+
+    5 Hz fixes with 10 cm σ of a device standing at (1, 1): over 0.2 s the track's own uncertainty stays at
+    centimetres, so fixes metres away are rejected by the gate whatever the rule for restarts is.
+    """
+    cov = np.diag([0.01, 0.01, 0.01])
+    state = None
+    for k in range(10):
+        state = step(state, 0.2 * k, position_m=[1.0, 1.0, 0.3], covariance_m2=cov).state
+    # five confident wrong fixes, each somewhere else (mis-identified LEDs): the old rule restarted on the 4th
+    wrongs = ([3.5, 0.2, 0.3], [0.1, 3.8, 0.3], [3.9, 3.9, 0.3], [2.8, 0.1, 0.3], [0.2, 2.0, 0.3])
+    for k, wrong in enumerate(wrongs, start=10):
+        result = step(state, 0.2 * k, position_m=wrong, covariance_m2=cov)
+        assert not result.used_fix, k
+        state = result.state
+    assert np.linalg.norm(state.position_m[:2] - [1.0, 1.0]) < 0.05
+    # the device really was carried elsewhere: the rejected fixes agree with each other, so the track
+    # restarts on the second of them and follows
+    for k in range(15, 20):
+        state = step(state, 0.2 * k, position_m=[2.0, 2.5, 0.3], covariance_m2=cov).state
+    assert np.linalg.norm(state.position_m[:2] - [2.0, 2.5]) < 0.05
