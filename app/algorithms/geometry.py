@@ -59,6 +59,17 @@ def rot_z(angle_rad: float) -> FloatArray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def proper_rotation(value: ArrayLike, name: str) -> FloatArray:
+    """``value`` as a read-only (3, 3) rotation matrix (RᵀR = I within 1e-6, det = +1); ValueError if not."""
+    R = np.array(value, dtype=float)
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        raise ValueError(f"{name} must be a finite 3×3 matrix")
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise ValueError(f"{name} must be a proper rotation matrix")
+    R.setflags(write=False)
+    return R
+
+
 def wrap_deg(angle_deg: float) -> float:
     """Wrap an angle into [0, 360)."""
     wrapped = math.fmod(angle_deg, 360.0)

@@ -115,25 +115,30 @@ def identify_controller(
         controller = get_or_404(session, Controller, controller_id)
         address, transport = controller.address, dict(controller.settings)
     started = time.perf_counter()
-    with contextlib.closing(_open_link(settings, address, transport, opener)) as link:
+    try:
+        link = link_for(settings, address, transport, opener)
+    except AddressNotAllowed as error:
+        raise ControllerFault(f"the stored address is refused: {error}", address=address) from None
+    with contextlib.closing(link):
         identity = _link_call(link.identify)  # the request opens the link (connection errors included)
     return IdentifyResult(controller_id, address, identity, (time.perf_counter() - started) * 1e3)
 
 
-def _open_link(
-    settings: Settings, address: str, transport: dict[str, Any], opener: PortOpener | None
+def link_for(
+    settings: Settings, address: str, transport: dict[str, Any], opener: PortOpener | None = None
 ) -> ControllerLink:
-    try:
-        return ControllerLink(
-            address,
-            address_policy(settings),
-            settings=transport,
-            reply_timeout_s=settings.controller_reply_timeout_s,
-            attempts=settings.controller_attempts,
-            opener=opener or open_with_pyserial,
-        )
-    except AddressNotAllowed as error:
-        raise ControllerFault(f"the stored address is refused: {error}", address=address) from None
+    """A link to one controller with this server's allowlist, timeouts and attempts.
+
+    Raises :class:`AddressNotAllowed` when the allowlist refuses ``address`` (nothing is opened).
+    """
+    return ControllerLink(
+        address,
+        address_policy(settings),
+        settings=transport,
+        reply_timeout_s=settings.controller_reply_timeout_s,
+        attempts=settings.controller_attempts,
+        opener=opener or open_with_pyserial,
+    )
 
 
 def _link_call(call: Callable[[], Any]) -> Any:
@@ -497,14 +502,7 @@ class ProvisioningRunner:
                 return
             address, transport = controller.address, dict(controller.settings)
         try:
-            link = ControllerLink(
-                address,
-                address_policy(self.settings),
-                settings=transport,
-                reply_timeout_s=self.settings.controller_reply_timeout_s,
-                attempts=self.settings.controller_attempts,
-                opener=self.opener,
-            )
+            link = link_for(self.settings, address, transport, self.opener)
         except AddressNotAllowed as error:
             self._fail_all(outcomes, f"address refused by this server's configuration: {error}")
             return

@@ -83,10 +83,7 @@ class CameraIntrinsics:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        R = _frozen_array(self.R_device_cam, "R_device_cam", (3, 3))
-        # a rotation: Rᵀ R = I and det R = +1
-        if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-            raise ValueError("R_device_cam must be a proper rotation matrix")
+        R = geometry.proper_rotation(self.R_device_cam, "R_device_cam")
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "distortion", dist)
         object.__setattr__(self, "width_px", int(self.width_px))

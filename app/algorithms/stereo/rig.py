@@ -31,16 +31,6 @@ FloatArray = NDArray[np.float64]
 R_IMU_RIG_UPWARD: FloatArray = geometry.R_DEVICE_FRONT_CAMERA
 
 
-def _rotation(value: ArrayLike, name: str) -> FloatArray:
-    R = np.array(value, dtype=float)
-    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
-        raise ValueError(f"{name} must be a finite 3×3 matrix")
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-        raise ValueError(f"{name} must be a proper rotation matrix")
-    R.setflags(write=False)
-    return R
-
-
 @dataclass(frozen=True, eq=False)
 class StereoRigModel:
     """Two calibrated cameras rigidly mounted together, and the IMU that gives the rig's attitude.
@@ -69,8 +59,8 @@ class StereoRigModel:
     R_imu_rig: FloatArray
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "R_right_left", _rotation(self.R_right_left, "R_right_left"))
-        object.__setattr__(self, "R_imu_rig", _rotation(self.R_imu_rig, "R_imu_rig"))
+        object.__setattr__(self, "R_right_left", geometry.proper_rotation(self.R_right_left, "R_right_left"))
+        object.__setattr__(self, "R_imu_rig", geometry.proper_rotation(self.R_imu_rig, "R_imu_rig"))
         t = np.array(self.t_right_left_m, dtype=float).reshape(-1)
         if t.shape != (3,) or not np.all(np.isfinite(t)):
             raise ValueError("t_right_left_m must be 3 finite numbers (m)")

@@ -57,7 +57,7 @@ def camera_fix(
         ) from error
     frame_bytes = frame.file.read()
     fix = camera_fixes.locate_from_upload(
-        session, venue_id, frame_bytes, _camera_params(request), max_pixels=settings.max_image_pixels
+        session, venue_id, frame_bytes, camera_params_from(request), max_pixels=settings.max_image_pixels
     )
     publish_fix(http_request, venue_id, fix)
     return FixRead.from_fix(fix)
@@ -83,10 +83,6 @@ def stereo_params_from(request: StereoFixRequest) -> stereo_fixes.StereoFixParam
 
 def camera_params_from(request: CameraFixRequest) -> camera_fixes.CameraFixParams:
     """The service's parameters of a camera fix request (REST and device streams)."""
-    return _camera_params(request)
-
-
-def _camera_params(request: CameraFixRequest) -> camera_fixes.CameraFixParams:
     camera = None if request.camera is None else CameraSpec.from_profile(request.camera)
     imu = None
     if request.imu is not None:
