@@ -150,6 +150,44 @@ class Settings(BaseSettings):
         ),
     )
 
+    api_key_cache_ttl_s: float = Field(
+        30.0,
+        ge=0,
+        le=3600,
+        description="How long a worker trusts a key it has checked before reading it again (s; 0: every "
+        "request reads it). Revocations through the API reach every worker at once through the broker; "
+        "this bounds how long a key revoked any other way (the CLI without Redis) still works.",
+    )
+    rate_limit_per_minute: int = Field(
+        0,
+        ge=0,
+        description="Requests per minute per API key, unless the key has its own limit (0: no default "
+        "limit). Counted in Redis when VLP_BROKER_URL is redis://, so every worker shares one budget.",
+    )
+
+    # --- work bounds per worker -------------------------------------------------------------------
+    workers: int = Field(1, ge=1, le=64, description="`vlp serve`: worker processes.")
+    max_heavy_requests: int = Field(
+        4,
+        ge=1,
+        le=256,
+        description="Per worker: image fixes and calibrations in flight at once; more get 503 with "
+        "Retry-After at once (before their body is read), so health checks and reads stay fast.",
+    )
+    heavy_retry_after_s: int = Field(
+        1, ge=1, le=600, description="Retry-After of a 503 for a full worker (s)."
+    )
+    compute_threads: int = Field(
+        1,
+        ge=1,
+        le=64,
+        description="OpenCV and BLAS threads per worker. One: the request thread pool and the worker "
+        "processes already use every core; library threads on top only oversubscribe them.",
+    )
+
+    # --- observability ----------------------------------------------------------------
+    metrics_enabled: bool = Field(True, description="Serve Prometheus metrics at GET /metrics.")
+
     # --- logging ----------------------------------------------------------------------
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
     log_json: bool = True

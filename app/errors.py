@@ -10,7 +10,8 @@
      +-- InvalidInput          well-formed but wrong: an LED outside its venue, a broken CSV …
      +-- PayloadTooLarge       a body or an image over the configured limit
      +-- UnsupportedMediaType  a body in a format the endpoint does not read
-     +-- ServiceUnavailable    the database is unreachable, locked or too slow right now: retry later
+     +-- ServiceUnavailable    the database is unreachable, locked or too slow, or the worker is full: retry later
+     +-- TooManyRequests       the key spent its request budget for this minute: retry after the window
      +-- ControllerFault       a transmitter controller could not be reached or answered wrongly
           +-- ControllerTimedOut   it did not answer in time
      +-- AuthError
@@ -101,6 +102,20 @@ class ServiceUnavailable(VlpError):
     title = "Service temporarily unavailable"
 
     def __init__(self, detail: str, *, retry_after_s: int | None = None, **extra: Any) -> None:
+        super().__init__(detail, **extra)
+        self.retry_after_s = retry_after_s
+
+
+class TooManyRequests(VlpError):
+    """The API key has used up its request budget for the current window (a per-key rate limit).
+
+    ``retry_after_s`` (whole seconds until the window ends) becomes the ``Retry-After`` header.
+    """
+
+    code = "rate-limited"
+    title = "Too many requests for this API key"
+
+    def __init__(self, detail: str, *, retry_after_s: int, **extra: Any) -> None:
         super().__init__(detail, **extra)
         self.retry_after_s = retry_after_s
 

@@ -17,7 +17,7 @@ from sqlalchemy.exc import OperationalError, ProgrammingError
 
 from app import __version__
 from app.api import dashboard
-from app.api.auth_gate import AuthGateMiddleware
+from app.api.auth_gate import AuthGateMiddleware, HeavySlots
 from app.api.middleware import BodyDeadlineMiddleware, BodySizeLimitMiddleware, RequestContextMiddleware
 from app.api.openapi import install_openapi
 from app.api.problems import install_problem_handlers
@@ -26,8 +26,11 @@ from app.api.routes import health
 from app.config import Settings, get_settings
 from app.observability import configure_logging
 from app.persistence.session import DatabaseTimeouts, make_engine, make_session_factory, session_scope
+from app.services import api_keys
 from app.services.broker import make_broker
 from app.services.provisioning import ProvisioningRunner
+from app.services.rate_limits import make_rate_limiter
+from app.services.snapshots import VenueSnapshotCache
 from app.services.tracking import DeviceTracks
 
 logger = logging.getLogger("app")
@@ -55,9 +58,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
         app.state.engine = engine
         app.state.session_factory = make_session_factory(engine)
+        limit_compute_threads(settings.compute_threads)
         broker = make_broker(settings.broker_url)
         await broker.start()
         app.state.broker = broker
+        key_cache = api_keys.KeyCache(settings.api_key_cache_ttl_s)
+        app.state.key_cache = key_cache
+        broker.add_control_listener(lambda message: _forget_revoked_key(key_cache, message))
+        rate_limiter = make_rate_limiter(settings.broker_url, settings.rate_limit_per_minute)
+        await rate_limiter.start()
+        app.state.rate_limiter = rate_limiter
+        app.state.heavy_slots = HeavySlots(settings.max_heavy_requests, settings.heavy_retry_after_s)
+        app.state.snapshots = VenueSnapshotCache()
         app.state.tracks = DeviceTracks()
         # provisioning workers; the sweep resumes jobs a stopped worker left (here or on another replica)
         provisioning = ProvisioningRunner(app.state.session_factory, settings)
@@ -70,6 +82,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             await broker.close()
+            await rate_limiter.close()
             provisioning.shutdown(wait=False)
             engine.dispose()
 
@@ -106,12 +119,30 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     return app
 
 
-def _bootstrap_admin(app: FastAPI, key: str) -> None:
-    from app.services.api_keys import ensure_bootstrap_admin
+def _forget_revoked_key(cache: api_keys.KeyCache, message: dict[str, object]) -> None:
+    """The broker's control listener: a key revoked on any worker is dropped from this one's cache."""
+    if message.get("kind") == api_keys.KEY_REVOKED and isinstance(message.get("key_hash"), str):
+        cache.evict(str(message["key_hash"]))
 
+
+def limit_compute_threads(threads: int) -> None:
+    """One OpenCV thread per worker (and the BLAS pools, where threadpoolctl can reach them).
+
+    The request thread pool and the worker processes already use every core; OpenCV's and BLAS's own
+    pools on top of them only oversubscribe the cores (``vlp serve`` also sets ``OMP_NUM_THREADS`` and
+    friends for its workers before numpy loads).
+    """
+    import cv2
+    from threadpoolctl import threadpool_limits
+
+    cv2.setNumThreads(threads)
+    threadpool_limits(threads)
+
+
+def _bootstrap_admin(app: FastAPI, key: str) -> None:
     try:
         with session_scope(app.state.session_factory) as session:
-            if ensure_bootstrap_admin(session, key):
+            if api_keys.ensure_bootstrap_admin(session, key):
                 logger.warning("stored VLP_BOOTSTRAP_ADMIN_KEY as the first admin key; unset it once used")
     except (OperationalError, ProgrammingError):
         logger.error(

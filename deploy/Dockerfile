@@ -1,15 +1,42 @@
-# The VLP service. Build from the repository root:  docker build -f deploy/Dockerfile -t vlp-service .
-FROM python:3.11-slim
+# syntax=docker/dockerfile:1
+# The VLP service image. Build from the repository root:
+#   docker build -f deploy/Dockerfile -t ghcr.io/vlp-service/vlp-service:0.1.0 .
+# Runtime dependencies are installed from deploy/requirements.lock (pinned, hash-checked; see deploy/README.md),
+# then the service itself (not editable). The image migrates nothing on start: run `vlp db upgrade` as a deploy
+# step (compose's `migrate` service, the Kubernetes Job), then `vlp serve`.
 
-ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
-    VLP_HOST=0.0.0.0 VLP_PORT=8000
-WORKDIR /srv/vlp
+# ---- build: a venv with the locked dependencies and the service -----------------------------------------
+FROM python:3.11-slim AS build
+ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_ROOT_USER_ACTION=ignore
+RUN python -m venv /opt/vlp
+ENV PATH=/opt/vlp/bin:$PATH
+WORKDIR /src
+COPY deploy/requirements.lock deploy/requirements.lock
+RUN pip install --require-hashes --no-deps -r deploy/requirements.lock
 COPY pyproject.toml README.md ./
 COPY app ./app
-COPY migrations ./migrations
-RUN pip install --no-cache-dir -e . && useradd --system --home /srv/vlp vlp && chown -R vlp /srv/vlp
-USER vlp
+RUN pip install --no-deps . && pip check
+# app/persistence/migrate.py looks for Path(__file__).parents[2] / "migrations", which for an installed
+# package is site-packages/migrations: put the Alembic scripts there (and compile them, since the runtime
+# filesystem may be read-only). The check runs with -P so that it imports the installed package, not /src/app.
+COPY migrations /opt/vlp/lib/python3.11/site-packages/migrations
+RUN python -m compileall -q /opt/vlp/lib/python3.11/site-packages/migrations \
+    && python -P -c "from app.persistence.migrate import MIGRATIONS_DIR as d; assert d.is_dir(), d"
+
+# ---- runtime: the venv only, as an unprivileged user -----------------------------------------------------
+FROM python:3.11-slim AS runtime
+ENV PATH=/opt/vlp/bin:$PATH \
+    PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
+    OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
+    VLP_HOST=0.0.0.0 VLP_PORT=8000
+RUN groupadd --system --gid 10001 vlp \
+    && useradd --system --uid 10001 --gid 10001 --no-create-home --home-dir /nonexistent \
+       --shell /usr/sbin/nologin vlp
+COPY --from=build /opt/vlp /opt/vlp
+# an empty working directory: Settings reads an optional .env from the working directory
+WORKDIR /srv/vlp
+USER 10001:10001
 EXPOSE 8000
-HEALTHCHECK --interval=10s --timeout=3s CMD python -c "import urllib.request,sys; urllib.request.urlopen('http://127.0.0.1:8000/readyz', timeout=2)" || exit 1
-# `vlp serve` migrates the database first, then serves.
-CMD ["vlp", "serve"]
+HEALTHCHECK --interval=10s --timeout=3s --start-period=30s --retries=3 \
+    CMD ["python", "-c", "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:%s/healthz' % os.environ.get('VLP_PORT', '8000'), timeout=2)"]
+CMD ["vlp", "serve", "--workers", "2"]

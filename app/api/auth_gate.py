@@ -36,12 +36,11 @@ from starlette.responses import Response
 from starlette.routing import BaseRoute
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from app.api.middleware import announces_body
-from app.persistence.models import ApiKey
+from app import observability
+from app.api.middleware import AUTHENTICATED_KEY, REQUIRED_ROLE, ROUTE_TEMPLATE, announces_body
+from app.errors import ServiceUnavailable
 from app.services import api_keys
 
-#: scope key under which the gate leaves the admitted key row for the route's dependency
-AUTHENTICATED_KEY = "vlp.authenticated_key"
 API_KEY_HEADER = "X-API-Key"
 
 #: key dependency (the function :func:`app.api.deps.require_role` builds) -> the role it requires
@@ -93,6 +92,20 @@ class RouteRole:
     path_regex: re.Pattern[str]
     methods: frozenset[str] | None
     role: str | None
+    #: the route's path template (``/v1/venues/{venue_id}/fixes/pd``): the metrics' route label
+    template: str = ""
+    #: an image fix or calibration: admitted only while the worker has a free heavy slot
+    heavy: bool = False
+
+
+#: attribute :func:`heavy_work` sets on an endpoint
+_HEAVY_ATTRIBUTE = "vlp_heavy_work"
+
+
+def heavy_work(endpoint: Callable[..., Any]) -> Callable[..., Any]:
+    """Mark a route's endpoint as heavy (an image decode or a calibration): bounded per worker."""
+    setattr(endpoint, _HEAVY_ATTRIBUTE, True)
+    return endpoint
 
 
 def route_roles(routes: Iterable[BaseRoute]) -> list[RouteRole]:
@@ -111,15 +124,27 @@ def route_roles(routes: Iterable[BaseRoute]) -> list[RouteRole]:
                 path_regex=path_regex,
                 methods=None if methods is None else frozenset(methods),
                 role=dependency_role(getattr(route, "dependant", None)),
+                template=str(getattr(route, "path", "")),
+                heavy=bool(getattr(getattr(route, "endpoint", None), _HEAVY_ATTRIBUTE, False)),
             )
         )
     return table
 
 
-def required_role(table: list[RouteRole], scope: Scope) -> str | None:
-    """The role the route serving ``scope`` needs: the first route whose path and method both match.
+@dataclass(frozen=True)
+class RouteMatch:
+    """The route serving a request: the role it needs (None: open) and its ``venue_id`` path parameter."""
 
-    None when the route is open, or when no route fully matches (the app answers 404/405 without
+    role: str | None
+    venue_id: int | None
+    template: str = ""
+    heavy: bool = False
+
+
+def match_route(table: list[RouteRole], scope: Scope) -> RouteMatch:
+    """The first route whose path and method both match ``scope``.
+
+    Role None when the route is open, or when no route fully matches (the app answers 404/405 without
     reading the body).
     """
     path = scope["path"]
@@ -128,21 +153,50 @@ def required_role(table: list[RouteRole], scope: Scope) -> str | None:
         path = path[len(root_path) :]
     method = scope["method"]
     for route in table:
-        if route.path_regex.match(path) and (route.methods is None or method in route.methods):
-            return route.role
-    return None
+        matched = route.path_regex.match(path)
+        if matched and (route.methods is None or method in route.methods):
+            venue = matched.groupdict().get("venue_id")
+            venue_id = int(venue) if venue is not None and venue.isdigit() and len(venue) <= 18 else None
+            return RouteMatch(route.role, venue_id, route.template, route.heavy)
+    return RouteMatch(None, None)
 
 
-def _authorize_in_new_session(factory: sessionmaker[Session], key: str, role: str) -> ApiKey:
+def required_role(table: list[RouteRole], scope: Scope) -> str | None:
+    """The role the route serving ``scope`` needs (:func:`match_route`)."""
+    return match_route(table, scope).role
+
+
+def _authorize_in_new_session(
+    factory: sessionmaker[Session], key: str, role: str, cache: api_keys.KeyCache | None
+) -> api_keys.KeyGrant:
     session = factory()
     try:
-        return api_keys.authorize(session, key, role)
+        return api_keys.authorize(session, key, role, cache)
     finally:
         session.close()
 
 
+async def admit(application: Starlette, key: str | None, role: str) -> api_keys.KeyGrant:
+    """The grant of ``key`` for ``role``: from the worker's key cache, else read in a worker thread.
+
+    Raises the :func:`app.services.api_keys.authorize` errors (401/403).
+    """
+    key = api_keys.require_key(key)  # no key: 401, no database
+    cache: api_keys.KeyCache | None = getattr(application.state, "key_cache", None)
+    if cache is not None:
+        cached = cache.get(api_keys.hash_key(key))
+        if cached is not None:
+            return api_keys.check_grant(cached, role)
+    factory = application.state.session_factory
+    return await anyio.to_thread.run_sync(_authorize_in_new_session, factory, key, role, cache)
+
+
 class AuthGateMiddleware:
-    """Refuse a request whose key does not grant its route's role, before the app reads any body."""
+    """Refuse a request whose key does not grant its route's role, before the app reads any body.
+
+    It also refuses a venue-scoped key on another venue's route (403) and a key over its rate limit
+    (429 with ``Retry-After``), and leaves the route's required role in the scope (for the audit log).
+    """
 
     def __init__(self, app: ASGIApp) -> None:
         self.app = app
@@ -163,22 +217,59 @@ class AuthGateMiddleware:
             await self.app(scope, receive, send)
             return
         application: Starlette = scope["app"]
-        if not application.state.settings.auth_enabled:
+        route = match_route(self._table(application), scope)
+        scope[ROUTE_TEMPLATE] = route.template
+        if route.role is not None and application.state.settings.auth_enabled:
+            scope[REQUIRED_ROLE] = route.role
+            try:
+                grant = await admit(application, presented_key(Headers(scope=scope)), route.role)
+                if route.venue_id is not None:
+                    api_keys.check_venue(grant, route.venue_id)
+                limiter = getattr(application.state, "rate_limiter", None)
+                if limiter is not None:
+                    await limiter.check(grant)
+            except Exception as error:  # noqa: BLE001 -- the app's handlers answer it, or it is re-raised
+                await _answer_with_app_handler(application, scope, receive, send, error)
+                return
+            scope[AUTHENTICATED_KEY] = grant
+        slots: HeavySlots | None = getattr(application.state, "heavy_slots", None)
+        if not route.heavy or slots is None:
             await self.app(scope, receive, send)
             return
-        role = required_role(self._table(application), scope)
-        if role is None:
-            await self.app(scope, receive, send)
+        if not slots.try_acquire():
+            busy = ServiceUnavailable(
+                f"this worker is already running {slots.capacity} image fixes or calibrations; retry shortly",
+                retry_after_s=slots.retry_after_s, reason="worker-busy",
+            )  # fmt: skip
+            await _answer_with_app_handler(application, scope, receive, send, busy)
             return
         try:
-            key = api_keys.require_key(presented_key(Headers(scope=scope)))  # no key: 401, no database
-            factory = application.state.session_factory
-            row = await anyio.to_thread.run_sync(_authorize_in_new_session, factory, key, role)
-        except Exception as error:  # noqa: BLE001 -- the app's handlers answer it, or it is re-raised
-            await _answer_with_app_handler(application, scope, receive, send, error)
-            return
-        scope[AUTHENTICATED_KEY] = row
-        await self.app(scope, receive, send)
+            await self.app(scope, receive, send)
+        finally:
+            slots.release()
+
+
+class HeavySlots:
+    """A worker's budget of heavy requests in flight (event-loop thread only: a plain counter)."""
+
+    def __init__(self, capacity: int, retry_after_s: int) -> None:
+        self.capacity = capacity
+        self.retry_after_s = retry_after_s
+        self.in_flight = 0
+        self.refused = 0
+
+    def try_acquire(self) -> bool:
+        if self.in_flight >= self.capacity:
+            self.refused += 1
+            observability.HEAVY_REFUSED.inc()
+            return False
+        self.in_flight += 1
+        observability.HEAVY_IN_FLIGHT.inc()
+        return True
+
+    def release(self) -> None:
+        self.in_flight -= 1
+        observability.HEAVY_IN_FLIGHT.dec()
 
 
 async def _answer_with_app_handler(

@@ -13,7 +13,6 @@ from sqlalchemy.orm import Session
 from app.api.auth_gate import AUTHENTICATED_KEY, presented_key, register_role_dependency
 from app.api.schemas.common import MAX_DB_ID
 from app.config import Settings
-from app.persistence.models import ApiKey
 from app.services import api_keys
 
 
@@ -42,7 +41,7 @@ _api_key_header = APIKeyHeader(
 _bearer = HTTPBearer(auto_error=False, description="The same API key as a bearer token.")
 
 
-def require_role(role: str) -> Callable[..., ApiKey | None]:
+def require_role(role: str) -> Callable[..., api_keys.KeyGrant | None]:
     """A dependency that admits keys whose role grants ``role`` (admin ⊇ device ⊇ viewer).
 
     It is registered with :mod:`app.api.auth_gate`, whose middleware checks the key from the headers
@@ -56,7 +55,7 @@ def require_role(role: str) -> Callable[..., ApiKey | None]:
         session: SessionDep,
         _key_header: Annotated[str | None, Depends(_api_key_header)],
         _bearer_token: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-    ) -> ApiKey | None:
+    ) -> api_keys.KeyGrant | None:
         # _key_header and _bearer_token document the two schemes in OpenAPI; presented_key reads them
         if not request.app.state.settings.auth_enabled:
             return None
@@ -64,7 +63,8 @@ def require_role(role: str) -> Callable[..., ApiKey | None]:
         if admitted is not None:
             row = api_keys.check_grant(admitted, role)
         else:
-            row = api_keys.authorize(session, presented_key(request.headers), role)
+            cache = getattr(request.app.state, "key_cache", None)
+            row = api_keys.authorize(session, presented_key(request.headers), role, cache)
         request.state.api_key_id = row.id
         return row
 
@@ -73,9 +73,9 @@ def require_role(role: str) -> Callable[..., ApiKey | None]:
     return check
 
 
-ViewerKey = Annotated[ApiKey | None, Depends(require_role("viewer"))]
-DeviceKey = Annotated[ApiKey | None, Depends(require_role("device"))]
-AdminKey = Annotated[ApiKey | None, Depends(require_role("admin"))]
+ViewerKey = Annotated[api_keys.KeyGrant | None, Depends(require_role("viewer"))]
+DeviceKey = Annotated[api_keys.KeyGrant | None, Depends(require_role("device"))]
+AdminKey = Annotated[api_keys.KeyGrant | None, Depends(require_role("admin"))]
 
 
 @dataclass(frozen=True)

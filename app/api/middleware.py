@@ -16,6 +16,7 @@ import anyio
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from app import observability
 from app.api.problems import (
     INTERNAL_ERROR_CODE,
     INTERNAL_ERROR_TITLE,
@@ -27,7 +28,17 @@ from app.api.problems import (
 from app.errors import PayloadTooLarge
 from app.observability import request_id_var
 
+#: scope key under which the auth gate leaves the admitted key's grant for the route's dependency
+AUTHENTICATED_KEY = "vlp.authenticated_key"
+#: scope key under which the auth gate leaves the role the request's route requires
+REQUIRED_ROLE = "vlp.required_role"
+#: scope key under which the auth gate leaves the matched route's path template (the metrics' route label)
+ROUTE_TEMPLATE = "vlp.route_template"
+#: methods that change nothing: an admin request with any other method is an admin write (audit log)
+_READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+
 access_logger = logging.getLogger("app.access")
+audit_logger = logging.getLogger("app.audit")
 error_logger = logging.getLogger("app.api")
 _REQUEST_ID_PATTERN = re.compile(r"^[\w.\-]{1,128}$")
 
@@ -70,6 +81,7 @@ class RequestContextMiddleware:
             await _send_problem(send_with_id, 500, body)
         finally:
             if scope["type"] == "http":
+                _record(scope, status_holder["status"], time.perf_counter() - started)
                 access_logger.info(
                     "%s %s %s",
                     scope.get("method"),
@@ -83,6 +95,24 @@ class RequestContextMiddleware:
                     },
                 )
             request_id_var.reset(token)
+
+
+def _record(scope: Scope, status: int, duration_s: float) -> None:
+    """Count the request in the metrics; write the audit line of an admin write."""
+    method = str(scope.get("method"))
+    route = scope.get(ROUTE_TEMPLATE) or "unmatched"  # unmatched paths share one label (bounded cardinality)
+    observability.HTTP_REQUESTS.labels(route, method, str(status)).inc()
+    observability.HTTP_LATENCY.labels(route, method).observe(duration_s)
+    if status == 429:
+        observability.RATE_LIMITED.inc()
+    if scope.get(REQUIRED_ROLE) == "admin" and method not in _READ_METHODS:
+        grant = scope.get(AUTHENTICATED_KEY)
+        audit_logger.info(
+            "admin write %s %s %s", method, scope.get("path"), status,
+            extra={"audit": True, "method": method, "path": scope.get("path"), "route": route,
+                   "status": status, "key_id": getattr(grant, "id", None),
+                   "key_name": getattr(grant, "name", None)},
+        )  # fmt: skip
 
 
 #: endpoints that take image uploads (multipart) and so get ``max_upload_bytes`` instead of ``max_body_bytes``

@@ -48,6 +48,12 @@ OPERATION_IDS: dict[str, str] = {
     # health
     "healthz": "getLiveness",
     "readyz": "getReadiness",
+    "metrics": "getMetrics",
+    # API keys
+    "list_keys": "listApiKeys",
+    "create_key": "createApiKey",
+    "get_key": "getApiKey",
+    "revoke_key": "revokeApiKey",
     # venues
     "list_venues": "listVenues",
     "create_venue": "createVenue",
@@ -154,6 +160,11 @@ SERVICE_ERRORS: dict[str, dict[int, str]] = {
         422: "Invalid input: a field, a frame that does not decode, frames of different sizes or not the rig's "
         "cameras' sizes, or capture times further apart than the rig's max_sync_skew_ms",
     },
+    "createApiKey": {
+        404: "A venue of `venue_ids` does not exist",
+        422: "Invalid input: a field, an expiry not in the future, or a venue scope on an admin key",
+    },
+    "revokeApiKey": {409: "It is the last active admin key: create another admin key first"},
     "getPathGraph": {404: "No such venue, or it has no path graph yet"},
     "planRoute": {404: "No such venue or target LED, beacon or node, or the venue has no path graph"},
     "createProvisioningJob": {422: "Invalid input: a field, or an LED id that is not one of the venue's"},
@@ -195,7 +206,13 @@ ERROR_DESCRIPTIONS: dict[int, str] = {
     504: "A transmitter controller did not answer in time",
     503: "The database is unavailable (unreachable, locked, too slow or out of connections); retry after "
     "`Retry-After` seconds",
+    429: "The API key is over its rate limit (VLP_RATE_LIMIT_PER_MINUTE or the key's own); retry after "
+    "`Retry-After` seconds",
 }
+_WORKER_BUSY = (
+    "The database is unavailable, or this worker already runs VLP_MAX_HEAVY_REQUESTS image fixes or "
+    "calibrations (refused before the body is read); retry after `Retry-After` seconds"
+)
 _UPLOAD_TOO_LARGE = "Body over VLP_MAX_UPLOAD_BYTES"
 #: descriptions FastAPI writes by itself: a route that leaves one of these has not described the status
 _FASTAPI_DESCRIPTIONS = frozenset({"", "Validation Error", "Successful Response", "Additional Response"})
@@ -208,7 +225,8 @@ HEADERS: dict[str, dict[str, Any]] = {
         "schema": {"type": "string"},
     },
     "Retry-After": {
-        "description": "Seconds to wait before retrying (VLP_DATABASE_RETRY_AFTER_S).",
+        "description": "Seconds to wait before retrying (VLP_DATABASE_RETRY_AFTER_S after a database fault, "
+        "VLP_HEAVY_RETRY_AFTER_S for a full worker, the rest of the minute for a rate limit).",
         "schema": {"type": "integer", "minimum": 0},
     },
     "WWW-Authenticate": {
@@ -549,12 +567,14 @@ def route_error_statuses(operation: Operation) -> dict[int, str]:
     ===========================================================  ==============================
     the route …                                                  may answer
     ===========================================================  ==============================
-    depends on an API key (:func:`app.api.deps.require_role`)    401; 403 unless every role may
+    depends on an API key (:func:`app.api.deps.require_role`)    401, 429; 403 unless every role
+                                                                 may and it has no ``venue_id``
     has path parameters (record ids)                             404
     reads If-Match or If-None-Match                              412
     takes a request body (malformed, too slow, too large)        400, 408, 413
     takes any parameter or a body                                422
     opens a database session (:func:`app.api.deps.get_session`)  503
+    is heavy work (:func:`app.api.auth_gate.heavy_work`)          503 (the worker is full)
     ===========================================================  ==============================
 
     plus the statuses its decorator declares and :data:`SERVICE_ERRORS`.
@@ -575,6 +595,10 @@ def route_error_statuses(operation: Operation) -> dict[int, str]:
             statuses[403] = (
                 f"The key's role may not do this: it needs {article} {role} key (or a higher role)"
             )
+        if "venue_id" in {p.name for p in route.dependant.path_params}:  # a venue-scoped key elsewhere
+            scoped = "the key is limited to other venues"
+            statuses[403] = f"{statuses[403]}, or {scoped}" if 403 in statuses else scoped.capitalize()
+        statuses[429] = ERROR_DESCRIPTIONS[429]
     if route.dependant.path_params:
         statuses[404] = ERROR_DESCRIPTIONS[404]
     if _header_names(route.dependant) & {"if-match", "if-none-match"}:
@@ -588,6 +612,8 @@ def route_error_statuses(operation: Operation) -> dict[int, str]:
         statuses[422] = ERROR_DESCRIPTIONS[422]
     if get_session in calls:
         statuses[503] = ERROR_DESCRIPTIONS[503]
+    if getattr(route.endpoint, "vlp_heavy_work", False):
+        statuses[503] = _WORKER_BUSY
     for status, response in spec.get("responses", {}).items():  # what the route's decorator declares
         if status.isdigit() and int(status) >= 400:
             declared = response.get("description", "")
@@ -621,7 +647,7 @@ def _declare_errors(operation: Operation) -> None:
             }
         if status == 401:
             response["headers"] = {"WWW-Authenticate": copy.deepcopy(HEADERS["WWW-Authenticate"])}
-        elif status == 503:
+        elif status in (429, 503):
             response["headers"] = {"Retry-After": copy.deepcopy(HEADERS["Retry-After"])}
         responses[str(status)] = response
 

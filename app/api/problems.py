@@ -56,6 +56,7 @@ STATUS_BY_ERROR: tuple[tuple[type[errors.VlpError], int], ...] = (
     (errors.Unauthenticated, 401),
     (errors.Forbidden, 403),
     (errors.ServiceUnavailable, 503),
+    (errors.TooManyRequests, 429),
     (errors.ControllerTimedOut, 504),
     (errors.ControllerFault, 502),
 )
@@ -126,6 +127,8 @@ async def _vlp_error(request: Request, error: Exception) -> JSONResponse:
         if retry_after_s is None:
             retry_after_s = _configured_retry_after_s(request)
         headers = {"Retry-After": str(retry_after_s)}
+    elif isinstance(error, errors.TooManyRequests):
+        headers = {"Retry-After": str(error.retry_after_s)}
     return JSONResponse(body, status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers)
 
 

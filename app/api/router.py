@@ -13,6 +13,7 @@ from app.api.routes import (
     cameras,
     controllers,
     fixes,
+    keys,
     leds,
     live,
     navigation,
@@ -33,4 +34,5 @@ def build_api_router() -> APIRouter:
     api.include_router(navigation.router)
     api.include_router(live.router)
     api.include_router(provisioning.router)
+    api.include_router(keys.router)
     return api

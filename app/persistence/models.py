@@ -19,6 +19,7 @@ from sqlalchemy import (
     String,
     Text,
     UniqueConstraint,
+    false,
     func,
     select,
 )
@@ -297,8 +298,30 @@ class ApiKey(Base):
     key_hash: Mapped[str] = mapped_column(String(64), unique=True)
     created_at: Mapped[datetime] = mapped_column(UtcDateTime())
     revoked_at: Mapped[datetime | None] = mapped_column(UtcDateTime(), nullable=True)
+    #: presented after this instant, the key is refused like a revoked one
+    expires_at: Mapped[datetime | None] = mapped_column(UtcDateTime(), nullable=True)
+    #: the key's request budget per minute (None: the service default, VLP_RATE_LIMIT_PER_MINUTE)
+    rate_limit_per_minute: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    #: True: the key may act only on the venues in ``scope`` (an empty scope reaches none)
+    venue_scoped: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
+    scope: Mapped[list[ApiKeyVenue]] = relationship(
+        cascade="all, delete-orphan", passive_deletes=True, order_by="ApiKeyVenue.venue_id"
+    )
 
     __table_args__ = (CheckConstraint("role IN ('admin', 'device', 'viewer')", name="known_role"),)
+
+
+class ApiKeyVenue(Base):
+    """One venue a venue-scoped API key may act on."""
+
+    __tablename__ = "api_key_venue"
+
+    key_id: Mapped[int] = mapped_column(
+        RecordIdType, ForeignKey("api_key.id", ondelete="CASCADE"), primary_key=True
+    )
+    venue_id: Mapped[int] = mapped_column(
+        RecordIdType, ForeignKey("venue.id", ondelete="CASCADE"), primary_key=True, index=True
+    )
 
 
 class ControllerLease(Base):

@@ -37,6 +37,10 @@ DEFAULT_QUEUE_SIZE = 256
 REDIS_STREAM_MAXLEN = 5000
 
 
+#: the channel of control messages between workers (e.g. "forget this revoked API key")
+CONTROL_CHANNEL = "vlp:control"
+
+
 def venue_topic(venue_id: int) -> str:
     """The topic of a venue's location updates."""
     return f"location_updates:{venue_id}"
@@ -87,6 +91,7 @@ class Broker:
         self._history: dict[tuple[int, str], collections.deque[dict[str, Any]]] = {}
         self._lock = threading.Lock()
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._control_listeners: list[Callable[[dict[str, Any]], None]] = []
         self.published = 0
 
     # --- lifecycle -------------------------------------------------------------------------------------
@@ -144,6 +149,25 @@ class Broker:
         for subscription in targets:
             subscription.offer(message)
 
+    # --- control messages between workers ---------------------------------------------------------------
+    def add_control_listener(self, listener: Callable[[dict[str, Any]], None]) -> None:
+        """Call ``listener`` with every control message (from this worker or, through Redis, any other)."""
+        self._control_listeners.append(listener)
+
+    def publish_control(self, message: dict[str, Any]) -> None:
+        """Send a control message to every worker, this one included (from any thread)."""
+        self._control_transport(message)
+
+    def _control_transport(self, message: dict[str, Any]) -> None:
+        self._dispatch_control(message)
+
+    def _dispatch_control(self, message: dict[str, Any]) -> None:
+        for listener in list(self._control_listeners):
+            try:
+                listener(message)
+            except Exception:  # a listener's bug must not stop the others or the reader
+                logger.exception("control listener failed", extra={"kind": message.get("kind")})
+
     # --- history -----------------------------------------------------------------------------------------
     def _remember(self, venue_id: int, message: dict[str, Any]) -> None:
         device = str(message.get("provider_id") or "")
@@ -184,6 +208,7 @@ class RedisBroker(Broker):
         await self._client.ping()
         self._pubsub = self._client.pubsub()
         await self._pubsub.psubscribe("location_updates:*")
+        await self._pubsub.subscribe(CONTROL_CHANNEL)
         self._reader = asyncio.create_task(self._read())
 
     async def close(self) -> None:
@@ -207,13 +232,25 @@ class RedisBroker(Broker):
         except Exception as error:  # noqa: BLE001 -- a broker outage must not fail the fix
             logger.warning("redis publish failed", extra={"error": str(error)})
 
+    def _control_transport(self, message: dict[str, Any]) -> None:
+        try:
+            self._sync.publish(CONTROL_CHANNEL, json.dumps(message))
+        except Exception as error:  # noqa: BLE001 -- other workers fall back on their cache TTL
+            logger.warning("redis control publish failed", extra={"error": str(error)})
+            self._dispatch_control(message)  # this worker at least
+
     async def _read(self) -> None:
         async for item in self._pubsub.listen():
-            if item.get("type") != "pmessage":
+            kind = item.get("type")
+            if kind not in ("pmessage", "message"):
                 continue
             try:
                 message = json.loads(item["data"])
             except (TypeError, ValueError):
+                continue
+            if kind == "message" and item.get("channel") == CONTROL_CHANNEL:
+                if isinstance(message, dict):
+                    self._dispatch_control(message)
                 continue
             self._deliver(str(item["channel"]), message)
 

@@ -14,6 +14,7 @@ from datetime import UTC, datetime
 
 from sqlalchemy.orm import Session
 
+from app import observability
 from app.algorithms.camera.frames import decode_frame
 from app.algorithms.camera.pipeline import (
     CameraSpec,
@@ -27,7 +28,7 @@ from app.algorithms.camera.pipeline import (
 from app.algorithms.fix import Fix
 from app.errors import InvalidInput
 from app.services.cameras import get_camera_profile
-from app.services.snapshots import as_domain_errors, load_venue_snapshot, read_transaction
+from app.services.snapshots import VenueSnapshotCache, as_domain_errors, load_snapshot, read_transaction
 
 
 @dataclass(frozen=True)
@@ -49,13 +50,19 @@ class CameraFixParams:
 
 
 def locate_from_upload(
-    session: Session, venue_id: int, frame_bytes: bytes, params: CameraFixParams, *, max_pixels: int
+    session: Session,
+    venue_id: int,
+    frame_bytes: bytes,
+    params: CameraFixParams,
+    *,
+    max_pixels: int,
+    snapshots: VenueSnapshotCache | None = None,
 ) -> Fix:
-    """Decode the uploaded frame and run the camera pipeline on it."""
+    """Decode the uploaded frame and run the camera pipeline on it (the map from the worker's ``snapshots``)."""
     received_at = datetime.now(UTC)
     clock = time.perf_counter()
     with read_transaction(session):
-        venue = load_venue_snapshot(session, venue_id)
+        venue = load_snapshot(session, venue_id, snapshots)
         if params.camera_profile_id is not None:
             spec = CameraSpec.from_profile(get_camera_profile(session, params.camera_profile_id))
         elif params.camera is not None:
@@ -86,6 +93,7 @@ def locate_from_upload(
         )
     timings = {"load_map_ms": load_map_ms, "decode_image_ms": decode_image_ms, **fix.timings_ms}
     timings["total_ms"] = (time.perf_counter() - clock) * 1000.0
+    observability.record_fix("camera", fix.success, timings["total_ms"] - load_map_ms)
     return dataclasses.replace(
         fix, timings_ms=timings, device_id=params.device_id, timestamp=params.timestamp or received_at
     )

@@ -163,30 +163,39 @@ def _led_grid_lines(
 
 # --- routes ----------------------------------------------------------------------------------------
 
-_INDEX_CACHE: OrderedDict[tuple[Any, ...], GraphIndex] = OrderedDict()
-_INDEX_CACHE_SIZE = 64
-_INDEX_LOCK = Lock()
+#: (venue id, venue created_at, venue updated_at, map version) -> the venue's validated graph and its index.
+#: map_version changes with every graph write, updated_at with the venue's size, created_at tells a
+#: recreated venue that reuses an id from the deleted one; so an entry is never older than the database.
+_GRAPH_CACHE: OrderedDict[tuple[Any, ...], tuple[StoredGraph, GraphIndex]] = OrderedDict()
+_GRAPH_CACHE_SIZE = 64
+_GRAPH_LOCK = Lock()
 
 
-def _graph_index(stored: StoredGraph, venue: models.Venue) -> GraphIndex:
-    """GraphIndex per stored graph (venue, map version, row identity): built once, reused until it changes."""
-    key = (stored.venue_id, stored.map_version, stored.revision)
-    with _INDEX_LOCK:
-        index = _INDEX_CACHE.get(key)
-        if index is not None:
-            _INDEX_CACHE.move_to_end(key)
-            return index
+def _graph_stamp(venue: models.Venue) -> tuple[Any, ...]:
+    return (venue.id, venue.created_at, venue.updated_at, venue.map_version)
+
+
+def _indexed_graph(session: Session, venue: models.Venue) -> tuple[StoredGraph, GraphIndex]:
+    """The venue's stored graph and its GraphIndex: read, validated and indexed once per map version."""
+    stamp = _graph_stamp(venue)
+    with _GRAPH_LOCK:
+        cached = _GRAPH_CACHE.get(stamp)
+        if cached is not None:
+            _GRAPH_CACHE.move_to_end(stamp)
+            return cached
+    stored = get_path_graph(session, venue.id)
     try:
         index = GraphIndex(stored.graph, size_x_m=venue.size_x_m, size_y_m=venue.size_y_m)
     except ValueError as error:  # e.g. a graph stored before the venue changed
         raise InvalidInput(
             f"the stored path graph of venue {venue.id} is not usable: {error}; PUT a new one"
         ) from error
-    with _INDEX_LOCK:
-        _INDEX_CACHE[key] = index
-        while len(_INDEX_CACHE) > _INDEX_CACHE_SIZE:
-            _INDEX_CACHE.popitem(last=False)
-    return index
+    if stored.map_version == venue.map_version:  # else a write came between the two reads: do not keep it
+        with _GRAPH_LOCK:
+            _GRAPH_CACHE[stamp] = (stored, index)
+            while len(_GRAPH_CACHE) > _GRAPH_CACHE_SIZE:
+                _GRAPH_CACHE.popitem(last=False)
+    return stored, index
 
 
 @dataclass(frozen=True)
@@ -221,8 +230,7 @@ def plan_route(
             y_axis_azimuth_deg=venue.y_axis_azimuth_deg,
         )  # fmt: skip
         return route, resolved
-    stored = get_path_graph(session, venue_id)
-    index = _graph_index(stored, venue)
+    stored, index = _indexed_graph(session, venue)
     goal: str | tuple[float, float] = target.node if target.node is not None else target_xy  # type: ignore[assignment]
     if target.node is not None and target.node not in stored.graph.nodes:
         raise NotFound(f"node {target.node!r} is not in the path graph of venue {venue_id}")

@@ -18,13 +18,14 @@ from datetime import UTC, datetime
 import numpy as np
 from sqlalchemy.orm import Session
 
+from app import observability
 from app.algorithms.fix import Fix
 from app.algorithms.photodiode.calibrate import calibrate_leds, model_error_rel
 from app.algorithms.photodiode.channel import LedEmitter
 from app.algorithms.photodiode.pipeline import PdOptions, PowerReading, SampleStream, locate_from_powers
 from app.errors import InvalidInput, NotFound
 from app.services.leds import get_led_map
-from app.services.snapshots import as_domain_errors, load_venue_snapshot, read_transaction
+from app.services.snapshots import VenueSnapshotCache, as_domain_errors, load_snapshot, read_transaction
 from app.services.venues import IfMatch, claim_map_version
 
 #: the LED schema's limit on a Lambertian order: a calibrated order must fit in the map it is stored in
@@ -42,15 +43,19 @@ class PdFixParams:
     timestamp: datetime | None = None
 
 
-def locate_from_pd(session: Session, venue_id: int, params: PdFixParams) -> Fix:
-    """Run the photodiode pipeline on the venue's current LED map."""
+def locate_from_pd(
+    session: Session, venue_id: int, params: PdFixParams, *, snapshots: VenueSnapshotCache | None = None
+) -> Fix:
+    """Run the photodiode pipeline on the venue's current LED map (from the worker's ``snapshots``)."""
     received_at = datetime.now(UTC)
     clock = time.perf_counter()
     with read_transaction(session):
-        venue = load_venue_snapshot(session, venue_id)
+        venue = load_snapshot(session, venue_id, snapshots)
     load_map_ms = (time.perf_counter() - clock) * 1000
     with as_domain_errors():
         fix = locate_from_powers(venue, params.options, readings=params.readings, stream=params.stream)
+    pipeline_ms = (time.perf_counter() - clock) * 1000 - load_map_ms
+    observability.record_fix("pd", fix.success, pipeline_ms)
     timings = {"load_map_ms": load_map_ms, **fix.timings_ms, "total_ms": (time.perf_counter() - clock) * 1000}
     return dataclasses.replace(
         fix, timings_ms=timings, device_id=params.device_id, timestamp=params.timestamp or received_at

@@ -3,13 +3,23 @@
 A fix use case reads what it needs (venue, LED map, camera profile) in one short read transaction,
 freezes it into a :class:`~app.algorithms.venue.VenueSnapshot`, ends the transaction — so no database
 connection is held during the CPU work — and only then runs the pipeline.
+
+:class:`VenueSnapshotCache` keeps each worker's snapshots: a fix reads only the venue's
+``(map_version, updated_at)`` pair (one primary-key read) and rebuilds the snapshot only when it changed.
+``map_version`` changes with every LED or path-graph write and ``updated_at`` with every change of the
+venue's own fields (size, azimuth, accuracy settings), so a cached snapshot is never older than the
+database, in any worker, without any message between workers.
 """
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from datetime import datetime
 
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.algorithms.errors import MeasurementRejected, MeasurementTooLarge, UnknownLed
@@ -46,6 +56,48 @@ def load_venue_snapshot(session: Session, venue_id: int) -> VenueSnapshot:
     """Read a venue and its LED map (NotFound when the venue does not exist) into a snapshot."""
     venue, leds = get_led_map(session, venue_id)
     return snapshot_from_rows(venue, leds)
+
+
+class VenueSnapshotCache:
+    """Frozen venue snapshots per venue, keyed by the venue's ``(map_version, updated_at)`` (thread-safe).
+
+    Holds at most ``max_venues`` venues (least recently used dropped first).
+    """
+
+    def __init__(self, max_venues: int = 256) -> None:
+        self.max_venues = max_venues
+        self._entries: OrderedDict[int, tuple[tuple[int, datetime], VenueSnapshot]] = OrderedDict()
+        self._lock = threading.Lock()
+        self.hits = 0
+        self.misses = 0
+
+    def load(self, session: Session, venue_id: int) -> VenueSnapshot:
+        """The venue's snapshot as stored now (NotFound when the venue does not exist)."""
+        stamp = session.execute(
+            select(Venue.map_version, Venue.updated_at).where(Venue.id == venue_id)
+        ).one_or_none()
+        if stamp is not None:
+            with self._lock:
+                entry = self._entries.get(venue_id)
+                if entry is not None and entry[0] == tuple(stamp):
+                    self._entries.move_to_end(venue_id)
+                    self.hits += 1
+                    return entry[1]
+        venue, leds = get_led_map(session, venue_id)  # NotFound for a venue that does not exist
+        snapshot = snapshot_from_rows(venue, leds)
+        with self._lock:
+            self.misses += 1
+            # stored under the version the full read saw (it may be newer than the stamp)
+            self._entries[venue_id] = ((venue.map_version, venue.updated_at), snapshot)
+            self._entries.move_to_end(venue_id)
+            while len(self._entries) > self.max_venues:
+                self._entries.popitem(last=False)
+        return snapshot
+
+
+def load_snapshot(session: Session, venue_id: int, cache: VenueSnapshotCache | None) -> VenueSnapshot:
+    """The venue's snapshot, from ``cache`` when it is current (or read afresh without a cache)."""
+    return cache.load(session, venue_id) if cache is not None else load_venue_snapshot(session, venue_id)
 
 
 @contextmanager

@@ -15,6 +15,7 @@ from datetime import UTC, datetime
 import numpy as np
 from sqlalchemy.orm import Session
 
+from app import observability
 from app.algorithms.camera.frames import decode_frame
 from app.algorithms.camera.intrinsics import CameraIntrinsics
 from app.algorithms.camera.pipeline import ImuReading, venue_attitude
@@ -24,7 +25,7 @@ from app.algorithms.stereo.rig import StereoRigModel
 from app.errors import InvalidInput
 from app.persistence.models import CameraProfile, StereoRig
 from app.services.cameras import get_stereo_rig
-from app.services.snapshots import as_domain_errors, load_venue_snapshot, read_transaction
+from app.services.snapshots import VenueSnapshotCache, as_domain_errors, load_snapshot, read_transaction
 
 
 @dataclass(frozen=True)
@@ -66,12 +67,13 @@ def locate_from_pair(
     params: StereoFixParams,
     *,
     max_pixels: int,
+    snapshots: VenueSnapshotCache | None = None,
 ) -> Fix:
-    """Check and decode the uploaded pair and run the stereo pipeline on it."""
+    """Check and decode the uploaded pair and run the stereo pipeline on it (the map from ``snapshots``)."""
     received_at = datetime.now(UTC)
     clock = time.perf_counter()
     with read_transaction(session):
-        venue = load_venue_snapshot(session, venue_id)
+        venue = load_snapshot(session, venue_id, snapshots)
         stored = get_stereo_rig(session, params.stereo_rig_id)
         with as_domain_errors():
             try:
@@ -123,4 +125,5 @@ def locate_from_pair(
         fix = locate_stereo(left, right, rig, venue, attitude, options)
     timings = {"load_map_ms": load_map_ms, "decode_image_ms": decode_image_ms, **fix.timings_ms}
     timings["total_ms"] = (time.perf_counter() - clock) * 1000.0
+    observability.record_fix("stereo", fix.success, timings["total_ms"] - load_map_ms)
     return dataclasses.replace(fix, timings_ms=timings, device_id=params.device_id, timestamp=received_at)

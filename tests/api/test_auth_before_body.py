@@ -140,7 +140,8 @@ def test_garbage_json_is_401_or_403_not_its_decode_error(served: Served, keys: K
 
 
 def test_an_admitted_request_reads_its_key_once(client: TestClient, keys: Keys) -> None:
-    """The gate's database read is the only one: the route's dependency reuses the admitted key."""
+    """The gate's database read is the only one (the route's dependency reuses the admitted key), and a
+    key seen once is not read again within the worker's key-cache TTL."""
     key_reads: list[str] = []
 
     def count(_conn: Any, _cursor: Any, statement: str, *_args: Any) -> None:
@@ -157,6 +158,9 @@ def test_an_admitted_request_reads_its_key_once(client: TestClient, keys: Keys) 
         assert_problem(client.post("/v1/venues", json={"name": "w", **_SIZE}, headers=keys.device), 403)
         assert len(key_reads) == 3
         assert_problem(client.get("/v1/venues"), 401)  # no key: refused without a database read
+        assert len(key_reads) == 3
+        assert client.get("/v1/venues", headers=keys.viewer).status_code == 200  # cached
+        assert_problem(client.post("/v1/venues", json={"name": "x", **_SIZE}, headers=keys.device), 403)
         assert len(key_reads) == 3
     finally:
         event.remove(engine, "before_cursor_execute", count)
@@ -229,6 +233,10 @@ def test_unknown_paths_and_methods_are_not_turned_into_401(client: TestClient) -
 
 #: the role each route needs, written down from the README's Auth section (not read from the app)
 EXPECTED_ROLE: dict[tuple[str, str], str] = {
+    ("GET", "/v1/keys"): "admin",
+    ("POST", "/v1/keys"): "admin",
+    ("GET", "/v1/keys/{key_id}"): "admin",
+    ("DELETE", "/v1/keys/{key_id}"): "admin",
     ("GET", "/v1/venues/{venue_id}/events"): "viewer",
     ("GET", "/v1/venues/{venue_id}/devices"): "viewer",
     ("POST", "/v1/venues/{venue_id}/tracks"): "device",
@@ -308,7 +316,7 @@ def test_every_route_refuses_every_wrong_credential_before_the_body(
     for (method, path), role in EXPECTED_ROLE.items():
         url = path.replace("{venue_id}", "1").replace("{led_id}", "1")
         url = url.replace("{controller_id}", "1").replace("{profile_id}", "1").replace("{rig_id}", "1")
-        url = url.replace("{job_id}", "1")
+        url = url.replace("{job_id}", "1").replace("{key_id}", "1")
         for credential in CREDENTIALS:
             response = client.request(
                 method,

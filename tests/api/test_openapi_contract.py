@@ -30,7 +30,7 @@ from tests.helpers.database import Keys
 
 PROBLEM_REF = "#/components/schemas/Problem"
 VERB_NOUN = re.compile(
-    r"^(list|get|head|create|update|replace|delete|calibrate|generate|plan|watch|smooth|identify)[A-Z][A-Za-z0-9]*$"
+    r"^(list|get|head|create|update|replace|delete|calibrate|generate|plan|watch|smooth|identify|revoke)[A-Z][A-Za-z0-9]*$"
 )
 
 
@@ -115,17 +115,29 @@ def test_declared_error_statuses_follow_the_routes(spec: dict[str, Any]) -> None
     }
     assert declared["getLiveness"] == set()
     assert declared["getReadiness"] == {503}
-    assert declared["listVenues"] == {401, 422, 503}  # viewer: every role may, so never 403
-    assert declared["listControllers"] == {401, 403, 422, 503}  # admin only
-    assert declared["getVenue"] == {401, 404, 422, 503}
-    assert declared["createVenue"] == {400, 401, 403, 408, 409, 413, 422, 503}
-    assert declared["deleteVenue"] == {401, 403, 404, 422, 503}
-    assert declared["deleteController"] == {401, 403, 404, 409, 422, 503}
-    assert declared["getLedMap"] == {401, 404, 412, 422, 503}
-    assert declared["replaceLedMap"] == {400, 401, 403, 404, 408, 409, 412, 413, 415, 422, 428, 503}
-    assert declared["deleteLed"] == {401, 403, 404, 412, 422, 503}
-    assert declared["createCameraFix"] == {400, 401, 403, 404, 408, 413, 422, 503}
-    assert declared["planRoute"] == {400, 401, 404, 408, 413, 422, 503}
+    assert declared["listVenues"] == {401, 422, 429, 503}  # viewer: every role may, so never 403
+    assert declared["listControllers"] == {401, 403, 422, 429, 503}  # admin only
+    assert declared["getVenue"] == {401, 403, 404, 422, 429, 503}  # 403: a key scoped to other venues
+    assert declared["createVenue"] == {400, 401, 403, 408, 409, 413, 422, 429, 503}
+    assert declared["deleteVenue"] == {401, 403, 404, 422, 429, 503}
+    assert declared["deleteController"] == {401, 403, 404, 409, 422, 429, 503}
+    assert declared["getLedMap"] == {401, 403, 404, 412, 422, 429, 503}
+    assert declared["replaceLedMap"] == {400, 401, 403, 404, 408, 409, 412, 413, 415, 422, 428, 429, 503}
+    assert declared["deleteLed"] == {401, 403, 404, 412, 422, 429, 503}
+    assert declared["createCameraFix"] == {
+        400,
+        401,
+        403,
+        404,
+        408,
+        413,
+        422,
+        429,
+        503,
+    }  # 503 also: worker full
+    assert declared["planRoute"] == {400, 401, 403, 404, 408, 413, 422, 429, 503}
+    assert declared["getMetrics"] == {404}  # switched off
+    assert declared["revokeApiKey"] == {401, 403, 404, 409, 422, 429, 503}
     # 428 only where a missing If-Match is refused, and there If-Match is a required parameter
     assert [i for i, statuses in declared.items() if 428 in statuses] == ["replaceLedMap"]
     put = spec["paths"]["/v1/venues/{venue_id}/leds"]["put"]

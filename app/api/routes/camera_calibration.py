@@ -8,6 +8,7 @@ from fastapi import APIRouter, File, Header, Response
 
 import app.api.http_semantics  # noqa: F401 -- registers the {…:id} path convertor used below
 from app.algorithms.camera.calibrate import BeaconSpec
+from app.api.auth_gate import heavy_work
 from app.api.deps import AdminKey, DbId, SessionDep, SettingsDep
 from app.api.http_semantics import parse_entity_tags
 from app.api.schemas.camera_calibration import (
@@ -40,6 +41,7 @@ _ETAG_HEADER = {
     ),
     responses={200: {"headers": {"ETag": _ETAG_HEADER}}},
 )
+@heavy_work
 def calibrate_profile(
     profile_id: DbId,
     upload: Annotated[CameraCalibrationUpload, File()],

@@ -13,12 +13,14 @@ from app.algorithms.camera.pipeline import CameraSpec, ImuReading, StatedAccurac
 from app.algorithms.fix import Fix
 from app.algorithms.photodiode.channel import Receiver
 from app.algorithms.photodiode.pipeline import PdOptions, SampleStream
+from app.api.auth_gate import heavy_work
 from app.api.deps import DbId, DeviceKey, SessionDep, SettingsDep
 from app.api.schemas.camera_fixes import CameraFixRequest
 from app.api.schemas.fixes import FixRead
 from app.api.schemas.pd_fixes import PdFixRequest
 from app.api.schemas.stereo_fixes import StereoFixRequest
 from app.services import camera_fixes, pd_fixes, stereo_fixes, tracking
+from app.services.snapshots import VenueSnapshotCache
 
 #: ``{venue_id:id}`` matches digits only, as on every venue route: a non-numeric venue id is 404
 router = APIRouter(prefix="/venues/{venue_id:id}/fixes", tags=["fixes"])
@@ -35,6 +37,7 @@ router = APIRouter(prefix="/venues/{venue_id:id}/fixes", tags=["fixes"])
         "`position: null` and `no_fix_reason`."
     ),
 )
+@heavy_work
 def camera_fix(
     http_request: Request,
     venue_id: DbId,
@@ -57,8 +60,9 @@ def camera_fix(
         ) from error
     frame_bytes = frame.file.read()
     fix = camera_fixes.locate_from_upload(
-        session, venue_id, frame_bytes, camera_params_from(request), max_pixels=settings.max_image_pixels
-    )
+        session, venue_id, frame_bytes, camera_params_from(request), max_pixels=settings.max_image_pixels,
+        snapshots=snapshot_cache(http_request),
+    )  # fmt: skip
     publish_fix(http_request, venue_id, fix)
     return FixRead.from_fix(fix)
 
@@ -117,6 +121,7 @@ def camera_params_from(request: CameraFixRequest) -> camera_fixes.CameraFixParam
         "corrected by the lamps. No lamp paired and identified is a 200 with `position: null` and the reason."
     ),
 )
+@heavy_work
 def stereo_fix(
     http_request: Request,
     venue_id: DbId,
@@ -135,7 +140,7 @@ def stereo_fix(
         ) from error
     fix = stereo_fixes.locate_from_pair(
         session, venue_id, left.file.read(), right.file.read(), stereo_params_from(request),
-        max_pixels=settings.max_image_pixels,
+        max_pixels=settings.max_image_pixels, snapshots=snapshot_cache(http_request),
     )  # fmt: skip
     publish_fix(http_request, venue_id, fix)
     return FixRead.from_fix(fix)
@@ -150,7 +155,7 @@ def stereo_fix(
 def pd_fix(
     request: Request, venue_id: DbId, body: PdFixRequest, session: SessionDep, _key: DeviceKey
 ) -> FixRead:
-    fix = pd_fixes.locate_from_pd(session, venue_id, pd_params_from(body))
+    fix = pd_fixes.locate_from_pd(session, venue_id, pd_params_from(body), snapshots=snapshot_cache(request))
     publish_fix(request, venue_id, fix)
     return FixRead.from_fix(fix)
 
@@ -179,6 +184,11 @@ def pd_params_from(body: PdFixRequest, device_id: str | None = None) -> pd_fixes
         readings=readings, stream=stream, options=options, device_id=device_id or body.device_id,
         timestamp=body.timestamp,
     )  # fmt: skip
+
+
+def snapshot_cache(request: Request) -> VenueSnapshotCache | None:
+    """The worker's venue snapshot cache (None in an app built without the lifespan)."""
+    return getattr(request.app.state, "snapshots", None)
 
 
 def publish_fix(request: Request, venue_id: int, fix: Fix) -> None:

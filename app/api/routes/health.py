@@ -13,12 +13,15 @@ import weakref
 from concurrent.futures import Future
 from dataclasses import dataclass
 
-from fastapi import APIRouter, Request
+import anyio.to_thread
+from fastapi import APIRouter, Request, Response
 from fastapi.responses import JSONResponse
+from prometheus_client import CONTENT_TYPE_LATEST
 from sqlalchemy import Engine, text
 
-from app import __version__
+from app import __version__, observability
 from app.api.http_semantics import add_head_routes
+from app.errors import NotFound
 from app.persistence.faults import classify_database_error
 from app.persistence.migrate import current_revision
 
@@ -30,8 +33,25 @@ DEFAULT_RETRY_AFTER_S = 2
 
 
 @router.get("/healthz", summary="Liveness: the process answers")
-def healthz() -> dict[str, str]:
+async def healthz() -> dict[str, str]:
+    # async: answered on the event loop, never queued behind busy request threads
     return {"status": "ok", "version": __version__}
+
+
+@router.get(
+    "/metrics",
+    summary="Prometheus metrics (text exposition format); every worker's values summed",
+    response_class=Response,
+    responses={
+        200: {"content": {"text/plain": {"schema": {"type": "string"}}}},
+        404: {"description": "Metrics are switched off (VLP_METRICS_ENABLED=false)"},
+    },
+)
+async def metrics(request: Request) -> Response:
+    if not request.app.state.settings.metrics_enabled:
+        raise NotFound("metrics are switched off on this server (VLP_METRICS_ENABLED=false)")
+    body = await anyio.to_thread.run_sync(observability.metrics_text)
+    return Response(body, media_type=CONTENT_TYPE_LATEST)
 
 
 @dataclass(frozen=True)

@@ -37,7 +37,7 @@ from pydantic import ValidationError
 from starlette.datastructures import Headers
 
 from app.algorithms.fix import Fix
-from app.api.auth_gate import presented_key
+from app.api.auth_gate import admit, presented_key
 from app.api.deps import DbId, DeviceKey, ViewerKey
 from app.api.problems import status_for
 from app.api.routes.fixes import camera_params_from, pd_params_from, stereo_params_from
@@ -49,6 +49,7 @@ from app.api.schemas.stereo_fixes import StereoFixRequest
 from app.errors import InvalidInput, VlpError
 from app.persistence.session import session_scope
 from app.services import api_keys, camera_fixes, pd_fixes, stereo_fixes, tracking, venues
+from app.services.api_keys import KeyGrant
 from app.services.broker import Broker, Subscription, venue_topic
 
 router = APIRouter(tags=["live"])
@@ -171,11 +172,15 @@ def smooth_track(request: Request, venue_id: DbId, body: TrackRequest, _key: Dev
     return TrackResponse.from_points(venue_id, smoothed)
 
 
-async def _authenticate(websocket: WebSocket, role: str) -> int | None:
-    """The key's id (None with auth off) from the headers, else from the first message; None closes."""
+async def _authenticate(websocket: WebSocket, role: str, venue_id: int | None = None) -> KeyGrant | None:
+    """The key's grant (an open grant with auth off) from the headers, else from the first message.
+
+    None (the socket is closed: 4401 unknown key, 4403 wrong role or another venue's scoped key) when the
+    key does not admit ``role`` on ``venue_id``.
+    """
     settings = websocket.app.state.settings
     if not settings.auth_enabled:
-        return 0
+        return api_keys.OPEN_GRANT
     key = presented_key(Headers(scope=websocket.scope))
     if key is None:
         try:
@@ -186,25 +191,22 @@ async def _authenticate(websocket: WebSocket, role: str) -> int | None:
             )
             return None
         key = first.get("api_key") if isinstance(first, dict) and first.get("event") == "auth" else None
-    factory = websocket.app.state.session_factory
-
-    def check() -> int:
-        with session_scope(factory) as session:
-            return int(api_keys.authorize(session, key, role).id)
-
     try:
-        key_id = await anyio.to_thread.run_sync(check)
+        grant = await admit(websocket.app, key, role)
+        if venue_id is not None:
+            api_keys.check_venue(grant, venue_id)
     except VlpError as error:
         await websocket.close(code=4403 if status_for(error) == 403 else 4401, reason=error.detail[:120])
         return None
-    return key_id
+    return grant
 
 
 @router.websocket("/ws")
 async def watch(websocket: WebSocket) -> None:
     """Watchers' subscriptions (module docstring)."""
     await websocket.accept()
-    if await _authenticate(websocket, "viewer") is None:
+    grant = await _authenticate(websocket, "viewer")
+    if grant is None:
         return
     broker: Broker = websocket.app.state.broker
     subscriptions: dict[int, Subscription] = {}
@@ -245,6 +247,9 @@ async def watch(websocket: WebSocket) -> None:
                         }
                     )
                     continue
+                if not grant.reaches_venue(venue_id):
+                    await outbox.put({"event": "error", "detail": f"this key may not watch venue {venue_id}"})
+                    continue
                 sid = next(ids)
                 subscriptions[sid] = broker.subscribe(venue_topic(venue_id), accept)
                 tasks[sid] = asyncio.create_task(pump(sid, subscriptions[sid]))
@@ -277,12 +282,13 @@ async def device_stream(
 ) -> None:
     """A device's measurement stream (module docstring): fixes back in order, raw and tracked."""
     await websocket.accept()
-    if await _authenticate(websocket, "device") is None:
+    if await _authenticate(websocket, "device", venue_id) is None:
         return
     app = websocket.app
     factory = app.state.session_factory
     tracks: tracking.DeviceTracks = app.state.tracks
     settings = app.state.settings
+    snapshots = getattr(app.state, "snapshots", None)
     seq = 0
 
     async def reply_error(status: int, detail: Any) -> None:
@@ -334,7 +340,9 @@ async def device_stream(
 
                 def solve_pd(request: PdFixRequest = request) -> Fix:
                     with session_scope(factory) as session:
-                        return pd_fixes.locate_from_pd(session, venue_id, pd_params_from(request, device_id))
+                        return pd_fixes.locate_from_pd(
+                            session, venue_id, pd_params_from(request, device_id), snapshots=snapshots
+                        )
 
                 await solve_and_reply(solve_pd)
             elif kind in ("camera", "stereo"):
@@ -371,7 +379,7 @@ async def device_stream(
                         with session_scope(factory) as session:
                             return camera_fixes.locate_from_upload(
                                 session, venue_id, frame, camera_params_from(request),
-                                max_pixels=settings.max_image_pixels,
+                                max_pixels=settings.max_image_pixels, snapshots=snapshots,
                             )  # fmt: skip
 
                     await solve_and_reply(solve_camera)
@@ -393,7 +401,7 @@ async def device_stream(
                     with session_scope(factory) as session:
                         return stereo_fixes.locate_from_pair(
                             session, venue_id, pair[:cut], pair[cut:], stereo_params_from(request),
-                            max_pixels=settings.max_image_pixels,
+                            max_pixels=settings.max_image_pixels, snapshots=snapshots,
                         )  # fmt: skip
 
                 await solve_and_reply(solve_stereo)
