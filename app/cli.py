@@ -47,26 +47,60 @@ DatabaseOption = Annotated[
 def serve(
     host: Annotated[str | None, typer.Option(help="Bind address (VLP_HOST).")] = None,
     port: Annotated[int | None, typer.Option(help="Port (VLP_PORT).")] = None,
-    demo: Annotated[bool, typer.Option("--demo", help="Load the demo venues and print keys first.")] = False,
+    workers: Annotated[
+        int | None,
+        typer.Option(min=1, max=64, help="Worker processes (VLP_WORKERS); one per core is typical."),
+    ] = None,
+    migrate_first: Annotated[
+        bool,
+        typer.Option(
+            "--migrate", help="Migrate the database first (single-box use; replicas: `vlp db upgrade`)."
+        ),
+    ] = False,
+    demo: Annotated[
+        bool, typer.Option("--demo", help="Migrate, load the demo venues and print keys first.")
+    ] = False,
     database_url: DatabaseOption = None,
 ) -> None:
-    """Migrate the database to the latest schema, then serve the API."""
+    """Serve the API. The database must be migrated (`vlp db upgrade`, or `--migrate` / `--demo` here)."""
+    import os
+    import tempfile
+
     from app.main import run
     from app.persistence import migrate
 
     settings = _settings(database_url)
-    overrides = {k: v for k, v in {"host": host, "port": port}.items() if v is not None}
+    overrides = {k: v for k, v in {"host": host, "port": port, "workers": workers}.items() if v is not None}
     if overrides:
         settings = settings.model_copy(update=overrides)
     engine = _engine(settings)
-    migrate.upgrade(engine)
-    if demo:
-        _load_demo(engine, settings)
-    engine.dispose()
+    try:
+        if migrate_first or demo:
+            migrate.upgrade(engine)
+        state = migrate.schema_state(engine)
+        if not state.may_serve:
+            typer.echo(f"error: not serving: {state.explain()}", err=True)
+            raise typer.Exit(2)
+        if state.status == "ahead":
+            typer.echo(f"warning: {state.explain()}; serving anyway", err=True)
+        if demo:
+            _load_demo(engine, settings)
+    finally:
+        engine.dispose()
+    # worker processes read their settings from the environment: export what the options changed, and
+    # keep OpenMP/BLAS pools at one thread per process before any worker loads numpy
+    os.environ["VLP_DATABASE_URL"] = settings.database_url
+    os.environ["VLP_HOST"], os.environ["VLP_PORT"] = settings.host, str(settings.port)
+    for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(variable, str(settings.compute_threads))
+    if settings.workers > 1 and not os.environ.get("PROMETHEUS_MULTIPROC_DIR"):
+        # every worker writes its metrics here; /metrics sums them (app/observability.py)
+        os.environ["PROMETHEUS_MULTIPROC_DIR"] = tempfile.mkdtemp(prefix="vlp-metrics-")
     typer.echo(
-        f"serving on http://{settings.host}:{settings.port}  (docs: /docs, database: {engine.dialect.name})"
+        f"serving on http://{settings.host}:{settings.port} with {settings.workers} worker(s)  "
+        f"(docs: /docs, database: {engine.dialect.name})"
     )
-    run(settings)
+    run(settings, workers=settings.workers)
 
 
 @app.command("demo")
@@ -100,13 +134,25 @@ def _load_demo(engine: Engine, settings: Settings) -> None:
 
 
 @db_app.command("upgrade")
-def db_upgrade(revision: str = "head", database_url: DatabaseOption = None) -> None:
-    """Apply migrations up to REVISION (default: head)."""
+def db_upgrade(
+    revision: str = "head",
+    database_url: DatabaseOption = None,
+    lock_wait_s: Annotated[
+        float, typer.Option(help="PostgreSQL: wait this long for another migration holding the lock (s).")
+    ] = 600.0,
+) -> None:
+    """Migrate the database (the deploy step; safe to run from several replicas at once on PostgreSQL)."""
     from app.persistence import migrate
 
     engine = _engine(_settings(database_url))
-    migrate.upgrade(engine, revision)
-    typer.echo(f"database at revision {migrate.current_revision(engine)}")
+    try:
+        migrate.upgrade(engine, revision, lock_wait_s=lock_wait_s)
+        typer.echo(f"database at revision {migrate.current_revision(engine)}")
+    except TimeoutError as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(3) from error
+    finally:
+        engine.dispose()
 
 
 @db_app.command("downgrade")

@@ -1,8 +1,9 @@
 """Application factory. ``create_app(settings)`` builds the app; the lifespan owns the engine.
 
-Run with ``vlp serve`` (migrates first, and gives request headers ``request_header_timeout_s``), or
-``uvicorn --factory app.main:create_app --http app.api.server:HeaderDeadlineProtocol`` (headers get
-the protocol's default of 10 s; without ``--http`` uvicorn gives them no deadline at all).
+Run with ``vlp serve [--workers N]`` on a migrated database (``vlp db upgrade``, or ``--migrate`` first;
+request headers get ``request_header_timeout_s``), or ``uvicorn --factory app.main:create_worker_app
+--http app.api.server:SettingsHeaderDeadlineProtocol`` (without ``--http`` uvicorn gives headers no
+deadline at all).
 """
 
 from __future__ import annotations
@@ -123,6 +124,8 @@ def _forget_revoked_key(cache: api_keys.KeyCache, message: dict[str, object]) ->
     """The broker's control listener: a key revoked on any worker is dropped from this one's cache."""
     if message.get("kind") == api_keys.KEY_REVOKED and isinstance(message.get("key_hash"), str):
         cache.evict(str(message["key_hash"]))
+    elif message.get("kind") == api_keys.KEYS_CHANGED:
+        cache.clear()
 
 
 def limit_compute_threads(threads: int) -> None:
@@ -150,9 +153,23 @@ def _bootstrap_admin(app: FastAPI, key: str) -> None:
         )
 
 
-def run(settings: Settings) -> None:
-    """Serve with uvicorn (used by ``vlp serve``), with the request-header deadline of :mod:`app.api.server`."""
-    from app.api.server import serve
+def create_worker_app() -> FastAPI:
+    """The app of one ``vlp serve --workers N`` process: settings from the environment, logs configured."""
+    settings = get_settings()
+    configure_logging(settings.log_level, json_lines=settings.log_json)
+    return create_app(settings)
+
+
+def run(settings: Settings, workers: int = 1) -> None:
+    """Serve with uvicorn (used by ``vlp serve``), with the request-header deadline of :mod:`app.api.server`.
+
+    One worker serves in this process; more run under uvicorn's process supervisor, each building its
+    app from the environment (``vlp serve`` exports its overrides there first).
+    """
+    from app.api.server import serve, serve_workers
 
     configure_logging(settings.log_level, json_lines=settings.log_json)
-    serve(create_app(settings), settings)
+    if workers > 1:
+        serve_workers(settings, workers)
+    else:
+        serve(create_app(settings), settings)

@@ -98,6 +98,8 @@ class RouteRole:
     heavy: bool = False
 
 
+#: a path parameter's convertor (``{venue_id:id}``), left out of the metrics' route label
+_CONVERTOR = re.compile(r":\w+}")
 #: attribute :func:`heavy_work` sets on an endpoint
 _HEAVY_ATTRIBUTE = "vlp_heavy_work"
 
@@ -124,7 +126,7 @@ def route_roles(routes: Iterable[BaseRoute]) -> list[RouteRole]:
                 path_regex=path_regex,
                 methods=None if methods is None else frozenset(methods),
                 role=dependency_role(getattr(route, "dependant", None)),
-                template=str(getattr(route, "path", "")),
+                template=_CONVERTOR.sub("}", str(getattr(route, "path", ""))),
                 heavy=bool(getattr(getattr(route, "endpoint", None), _HEAVY_ATTRIBUTE, False)),
             )
         )

@@ -91,6 +91,21 @@ class HeaderDeadlineProtocol(HttpToolsProtocol):
         self.transport.close()  # silently when no request had begun: an idle connection
 
 
+class SettingsHeaderDeadlineProtocol(HeaderDeadlineProtocol):
+    """The protocol of ``vlp serve --workers N``: the header deadline read from the worker's settings.
+
+    Worker processes get uvicorn's configuration by import string (it crosses a process boundary),
+    so the deadline cannot be baked into a class built at run time as :func:`header_deadline_protocol`
+    does; each connection reads ``request_header_timeout_s`` from the (cached) settings instead.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        from app.config import get_settings
+
+        self.header_timeout_s = get_settings().request_header_timeout_s  # type: ignore[misc]
+        super().__init__(*args, **kwargs)
+
+
 def _header_timeout_response(timeout_s: float) -> bytes:
     code, title = http_problem_type(408)
     detail = f"the request line and headers did not arrive within {timeout_s:g} s"
@@ -130,3 +145,21 @@ def server_config(app: Any, settings: Settings, **overrides: Any) -> uvicorn.Con
 def serve(app: Any, settings: Settings, *, sockets: list[socket.socket] | None = None) -> None:
     """Serve ``app`` until interrupted (blocks)."""
     uvicorn.Server(server_config(app, settings)).run(sockets=sockets)
+
+
+def serve_workers(settings: Settings, workers: int) -> None:
+    """Serve with ``workers`` processes under uvicorn's supervisor (blocks; it restarts a dead worker).
+
+    Each worker builds its own app from the environment (:func:`app.main.create_worker_app`), so the
+    caller puts every setting it overrides into ``VLP_*`` variables first (``vlp serve`` does).
+    """
+    uvicorn.run(
+        "app.main:create_worker_app",
+        factory=True,
+        host=settings.host,
+        port=settings.port,
+        workers=workers,
+        http="app.api.server:SettingsHeaderDeadlineProtocol",
+        log_config=None,
+        access_log=False,
+    )

@@ -44,6 +44,8 @@ KEY_PREFIX = "vlp_"
 SHOWN_PREFIX_LENGTH = 12
 #: the control-channel message kind that tells every worker to forget a key
 KEY_REVOKED = "api_key_revoked"
+#: the control-channel message kind that tells every worker to empty its key cache
+KEYS_CHANGED = "api_keys_changed"
 
 
 @dataclass(frozen=True)
@@ -305,6 +307,10 @@ class KeyCache:
     def evict(self, digest: str) -> None:
         with self._lock:
             self._entries.pop(digest, None)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._entries.clear()
 
     def __len__(self) -> int:
         return len(self._entries)

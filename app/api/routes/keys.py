@@ -6,6 +6,7 @@ from fastapi import APIRouter, Request, Response, status
 
 from app.api.deps import AdminKey, DbId, PageQueryDep, SessionDep
 from app.api.http_semantics import add_head_routes
+from app.api.key_cache import forget_revoked_key
 from app.api.schemas.common import Page
 from app.api.schemas.keys import KeyCreate, KeyCreated, KeyRead
 from app.services import api_keys
@@ -52,12 +53,7 @@ def get_key(key_id: DbId, session: SessionDep, _key: AdminKey) -> KeyRead:
 )
 def revoke_key(request: Request, key_id: DbId, session: SessionDep, _key: AdminKey) -> Response:
     row = api_keys.revoke_key(session, str(key_id), keep_an_admin=True)
-    cache = getattr(request.app.state, "key_cache", None)
-    if cache is not None:
-        cache.evict(row.key_hash)  # this worker at once; the others through the broker
-    broker = getattr(request.app.state, "broker", None)
-    if broker is not None:
-        broker.publish_control(api_keys.revocation_message(row))
+    forget_revoked_key(request, row)  # this worker at once; the others through the broker
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, status
+from fastapi import APIRouter, Request, status
 
 from app.api.deps import AdminKey, DbId, PageQueryDep, SessionDep, ViewerKey
 from app.api.http_semantics import add_head_routes
+from app.api.key_cache import forget_cached_keys
 from app.api.schemas.common import Page
 from app.api.schemas.venues import VenueCreate, VenueRead, VenueUpdate
 from app.services import venues as venue_service
@@ -37,8 +38,11 @@ def update_venue(venue_id: DbId, body: VenueUpdate, session: SessionDep, _key: A
 @router.delete(
     "/{venue_id:id}", status_code=status.HTTP_204_NO_CONTENT, summary="Delete a venue with its LEDs and paths"
 )
-def delete_venue(venue_id: DbId, session: SessionDep, _key: AdminKey) -> None:
+def delete_venue(request: Request, venue_id: DbId, session: SessionDep, _key: AdminKey) -> None:
     venue_service.delete_venue(session, venue_id)
+    # the venue left every key's scope (ON DELETE CASCADE); its id may be reused (SQLite), so no worker
+    # may keep a cached grant that still names it
+    forget_cached_keys(request)
 
 
 add_head_routes(router)
