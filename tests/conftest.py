@@ -7,12 +7,10 @@ own (created and dropped by the session), so they never touch other data in that
 
 from __future__ import annotations
 
-import os
 import shutil
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
-from urllib.parse import quote
 
 import pytest
 from fastapi.testclient import TestClient
@@ -24,15 +22,9 @@ from app.persistence import migrate
 from app.persistence.base import Base
 from app.persistence.session import make_engine, make_session_factory, session_scope
 from app.services import api_keys
-from tests.helpers.database import Database, Keys
+from tests.helpers.database import POSTGRES_URL, Database, Keys, postgres_schema_url
 
-POSTGRES_URL = os.environ.get("VLP_TEST_POSTGRES_URL")
 BACKENDS = ["sqlite"] + (["postgresql"] if POSTGRES_URL else [])
-
-
-def _postgres_schema_url(base_url: str, schema: str) -> str:
-    separator = "&" if "?" in base_url else "?"
-    return f"{base_url}{separator}options={quote(f'-csearch_path={schema}')}"
 
 
 @pytest.fixture(scope="session", params=BACKENDS)
@@ -54,7 +46,7 @@ def database_template(
     schema = f"vlp_test_{uuid.uuid4().hex[:10]}"
     with admin_engine.begin() as connection:
         connection.execute(text(f'CREATE SCHEMA "{schema}"'))
-    url = _postgres_schema_url(url_settings.database_url, schema)
+    url = postgres_schema_url(url_settings.database_url, schema)
     engine = make_engine(url)
     migrate.upgrade(engine)
     try:
