@@ -16,11 +16,12 @@ RUN pip install --require-hashes --no-deps -r deploy/requirements.lock
 COPY pyproject.toml README.md ./
 COPY app ./app
 RUN pip install --no-deps . && pip check
-# app/persistence/migrate.py looks for Path(__file__).parents[2] / "migrations", which for an installed
-# package is site-packages/migrations: put the Alembic scripts there (and compile them, since the runtime
-# filesystem may be read-only). The check runs with -P so that it imports the installed package, not /src/app.
-COPY migrations /opt/vlp/lib/python3.11/site-packages/migrations
-RUN python -m compileall -q /opt/vlp/lib/python3.11/site-packages/migrations \
+# the Alembic scripts live beside the venv; VLP_MIGRATIONS_DIR tells app/persistence/migrate.py where (an
+# installed package has no repository around it). Compiled now: the runtime filesystem may be read-only.
+# The check runs with -P so that it imports the installed package, not /src/app.
+COPY migrations /opt/vlp/migrations
+ENV VLP_MIGRATIONS_DIR=/opt/vlp/migrations
+RUN python -m compileall -q /opt/vlp/migrations \
     && python -P -c "from app.persistence.migrate import MIGRATIONS_DIR as d; assert d.is_dir(), d"
 
 # ---- runtime: the venv only, as an unprivileged user -----------------------------------------------------
@@ -28,7 +29,7 @@ FROM python:3.11-slim AS runtime
 ENV PATH=/opt/vlp/bin:$PATH \
     PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
     OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
-    VLP_HOST=0.0.0.0 VLP_PORT=8000
+    VLP_HOST=0.0.0.0 VLP_PORT=8000 VLP_MIGRATIONS_DIR=/opt/vlp/migrations
 RUN groupadd --system --gid 10001 vlp \
     && useradd --system --uid 10001 --gid 10001 --no-create-home --home-dir /nonexistent \
        --shell /usr/sbin/nologin vlp

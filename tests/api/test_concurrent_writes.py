@@ -13,7 +13,10 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import pytest
 from fastapi.testclient import TestClient
+
+from app.config import Settings
 
 from app.persistence.session import make_session_factory, session_scope
 from app.services.demo import load_demo
@@ -23,6 +26,19 @@ from tests.helpers.database import Database, Keys
 
 WRITERS = 8
 ROUNDS = 4
+
+
+@pytest.fixture
+def settings(settings: Settings) -> Settings:
+    """Lock waits of 15 s instead of 2: these tests are about serialisation, not about the wait's bound
+    (tests/api/test_db_faults.py checks that), and 8 writers on a machine also running other tests may
+    queue behind SQLite's one write lock for more than 2 s."""
+    waits = {
+        "sqlite_busy_timeout_s": 15.0,
+        "database_lock_timeout_s": 15.0,
+        "database_statement_timeout_s": 20.0,
+    }
+    return settings.model_copy(update=waits)
 
 
 def _run_together(count: int, work: Callable[[int], list[int]]) -> list[int]:
