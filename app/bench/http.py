@@ -17,14 +17,17 @@ URL is given), on fixtures built in-process before it starts:
    t, N workers can serve at most min(N, cores) / t requests per second; the HTTP ratio is the measured
    rate over that limit.
 2. **Throughput** — per worker count and concurrency: ``wrk --latency`` (one thread, keep-alive) for a
-   warm-up, then the measured run: requests per second, p50/p99 latency, the share of 2xx answers. The
-   server runs with ``VLP_MAX_HEAVY_REQUESTS`` high enough that no camera fix is refused. Without
-   ``wrk`` a Python client (httpx, one thread per connection) does the same; the JSON says which ran.
-   The load generator runs on the same cores as the server and takes its share of them.
-3. **Upload storm** — 2 workers with the default heavy-request budget: 50 clients each POST an 8 MP
-   (3264×2448) JPEG frame over and over, while a prober opens a new connection to ``GET /healthz`` every
-   20 ms. Reported: the probes' latency, the uploads' outcomes (200, 503, other, timeouts at 30 s) and
-   whether every 503 carried ``Retry-After``.
+   warm-up, then the measured run: requests per second, p50/p99 latency, the share of 2xx answers, and
+   how the kernel split the connections over the workers (they share one listening socket; a kept-alive
+   connection stays with its worker). The server runs with ``VLP_MAX_HEAVY_REQUESTS`` above every
+   concurrency, so no camera fix is refused. Without ``wrk`` a Python client (httpx, one thread per
+   connection) does the same; the JSON says which ran. The load generator runs on the same cores as the
+   server and takes its share of them.
+3. **Upload storm** — 2 workers with the default heavy-request budget: 50 client threads (httpx) each
+   POST an 8 MP (3264×2448) JPEG frame over and over (a refused one is sent again at once), while two
+   probers in another process ``GET /healthz`` every 20 ms, one on a new connection per probe (as a load
+   balancer or kubelet does), one on a kept-alive connection. Reported: the probes' latency, the
+   uploads' outcomes (200, 503, other, timeouts at 30 s) and whether every 503 carried ``Retry-After``.
 """
 
 from __future__ import annotations
@@ -112,13 +115,14 @@ SMOKE = HttpBenchConfig(
 
 
 def run(config: HttpBenchConfig, out: Path, workdir: Path) -> dict[str, Any]:
-    """Build the fixtures, time the pipelines, run every HTTP phase; print the tables, write JSON to ``out``."""
+    """Build the fixtures, time the pipelines, run every HTTP phase; print the tables, JSON to ``out``."""
     started = time.perf_counter()
     workdir.mkdir(parents=True, exist_ok=True)
     client = _client_name(config)
+    use_wrk = client.startswith("wrk")
     result: dict[str, Any] = {
         "benchmark": "http", "config": asdict(config), "machine": machine_facts(),
-        "client": {"name": client, "threads": config.wrk_threads if client.startswith("wrk") else None,
+        "client": {"name": client, "threads": config.wrk_threads if use_wrk else None,
                    "note": "the load generator runs on the same cores as the server"},
     }  # fmt: skip
     fixtures = build_fixtures(config, workdir)
@@ -136,7 +140,7 @@ def run(config: HttpBenchConfig, out: Path, workdir: Path) -> dict[str, Any]:
                     print(f"warning: the camera fix over HTTP has no position: {fixtures.camera_http_fix}")
             for endpoint in ENDPOINTS:
                 for concurrency in config.concurrency:
-                    cell = bench_cell(config, server, fixtures, endpoint, concurrency, workdir)
+                    cell = bench_cell(config, server, fixtures, endpoint, concurrency, workdir, use_wrk)
                     cell.update(_against_limit(cell, result["in_process"][endpoint]))
                     cells.append(cell)
     result["cells"] = cells
@@ -223,8 +227,10 @@ def build_fixtures(config: HttpBenchConfig, workdir: Path) -> Fixtures:
         with session_scope(make_session_factory(engine)) as session:
             load_demo(session, make_keys=False)
             _, key = api_keys.create_key(session, name=f"bench http {tag}", role="device")
-            pd_venue = int(session.scalar(select(Venue.id).where(Venue.name == "Paper C room")))  # type: ignore[arg-type]
-            camera_venue = int(session.scalar(select(Venue.id).where(Venue.name == "Paper A room")))  # type: ignore[arg-type]
+            pd_venue, camera_venue = (
+                session.execute(select(Venue.id).where(Venue.name == name)).scalar_one()
+                for name in ("Paper C room", "Paper A room")
+            )
             _, stored_leds = led_service.get_led_map(session, pd_venue)
             pd_snapshot = load_venue_snapshot(session, pd_venue)
             camera_snapshot = load_venue_snapshot(session, camera_venue)
@@ -369,7 +375,7 @@ def _camera_fix_over_http(base_url: str, fixtures: Fixtures) -> dict[str, Any]:
 
 
 def bench_in_process(config: HttpBenchConfig, fixtures: Fixtures) -> dict[str, Any]:
-    """Median time per call of each pure pipeline on the bodies' inputs, one compute thread (module docstring, 1)."""
+    """Median time per call of each pure pipeline on the bodies' inputs, one compute thread (docstring, 1)."""
     from app.main import limit_compute_threads
 
     limit_compute_threads(1)
@@ -379,6 +385,7 @@ def bench_in_process(config: HttpBenchConfig, fixtures: Fixtures) -> dict[str, A
         "route": (_route_call, config.route_calls),
     }
     cores = os.cpu_count() or 1
+    worker_counts = sorted({*config.workers, config.storm_workers})
     section: dict[str, Any] = {}
     for name, (runner, n) in runners.items():
         calls = fixtures.calls[name]
@@ -392,7 +399,7 @@ def bench_in_process(config: HttpBenchConfig, fixtures: Fixtures) -> dict[str, A
         median_s = float(ms["median"]) / 1000.0  # type: ignore[arg-type]
         section[name] = {
             "calls": n, "ms": ms,
-            "limit_req_s": {str(w): min(w, cores) / median_s for w in sorted({*config.workers, config.storm_workers})},
+            "limit_req_s": {str(w): min(w, cores) / median_s for w in worker_counts},
         }  # fmt: skip
     return section
 
@@ -406,14 +413,16 @@ def _pd_call(call: tuple[Any, Any]) -> Fix:
 
 
 def _camera_call(call: tuple[bytes, Any, Any, Any]) -> Fix:
-    """The camera fix service's pipeline calls: ``(JPEG bytes, CameraSpec, venue snapshot, CameraFixParams)``."""
+    """The camera fix service's pipeline calls: ``(JPEG, CameraSpec, venue snapshot, CameraFixParams)``."""
     from app.algorithms.camera.frames import decode_frame
     from app.algorithms.camera.pipeline import locate_from_frame
 
     jpeg, spec, venue, params = call
     grey = decode_frame(jpeg, max_pixels=10**9).grey
-    return locate_from_frame(grey, spec, venue, params.imu, decoder=params.decoder, solver=params.solver,
-                             centre=params.centre, accuracy=params.accuracy, rotation_deg=params.rotation_deg)  # fmt: skip
+    return locate_from_frame(
+        grey, spec, venue, params.imu, decoder=params.decoder, solver=params.solver, centre=params.centre,
+        accuracy=params.accuracy, rotation_deg=params.rotation_deg,
+    )  # fmt: skip
 
 
 def _route_call(call: tuple[Any, tuple[float, float], tuple[float, float], float]) -> Route:
@@ -493,6 +502,19 @@ class Server:
                 pass
             time.sleep(0.1)
         raise RuntimeError(f"vlp serve was not ready within {timeout_s:g} s: {self._log_tail()}")
+
+    def connections_per_worker(self) -> list[int] | None:
+        """Established client connections held by each worker process, most first (None without ``ss``)."""
+        ss = shutil.which("ss")
+        if ss is None or self.process is None:
+            return None
+        listing = subprocess.run(
+            [ss, "-tnpH", "state", "established", f"( sport = :{self.port} )"],
+            capture_output=True, text=True, check=False, timeout=10,
+        ).stdout  # fmt: skip
+        held = Counter(re.findall(r"pid=(\d+)", listing))
+        counts = sorted(held.values(), reverse=True)
+        return counts + [0] * max(0, self.workers - len(counts))
 
     def _log_tail(self) -> str:
         return self.log_path.read_text(errors="replace")[-2000:] if self.log_path.exists() else ""
@@ -639,8 +661,10 @@ def parse_wrk(text: str) -> dict[str, Any]:
 def _run_wrk(
     script: Path, url: str, concurrency: int, duration_s: int, threads: int, timeout_s: float
 ) -> dict[str, Any]:
-    command = ["wrk", "-t", str(max(1, min(threads, concurrency))), "-c", str(concurrency), "-d", f"{duration_s}s",
-               "--timeout", f"{math.ceil(timeout_s)}s", "--latency", "-s", str(script), url]  # fmt: skip
+    command = [
+        "wrk", "-t", str(max(1, min(threads, concurrency))), "-c", str(concurrency), "-d", f"{duration_s}s",
+        "--timeout", f"{math.ceil(timeout_s)}s", "--latency", "-s", str(script), url,
+    ]  # fmt: skip
     done = subprocess.run(
         command, capture_output=True, text=True, timeout=duration_s + timeout_s + 60, check=False
     )
@@ -649,10 +673,20 @@ def _run_wrk(
     return parse_wrk(done.stdout)
 
 
+def _httpx_errors() -> tuple[tuple[str, type[Exception]], ...]:
+    import httpx
+
+    return (("timeout", httpx.TimeoutException), ("connect", httpx.ConnectError), ("write", httpx.WriteError))
+
+
 def _run_python(
     base_url: str, target: LoadTarget, key: str, concurrency: int, duration_s: float, timeout_s: float
 ) -> dict[str, Any]:
-    """The wrk measurement with httpx: ``concurrency`` threads, one keep-alive connection each."""
+    """The wrk measurement with httpx: ``concurrency`` threads, one keep-alive connection each.
+
+    No request starts after ``duration_s``; the one in flight then is still awaited (up to ``timeout_s``),
+    so a request left hanging counts as a timeout rather than vanishing at the end of the run.
+    """
     import httpx
 
     latencies_ms: list[float] = []
@@ -672,13 +706,10 @@ def _run_python(
                 start = time.perf_counter()
                 try:
                     response = client.post(target.path, content=body, headers=headers)
-                except httpx.TimeoutException:
+                except httpx.HTTPError as error:
+                    kind = next((name for name, kinds in _httpx_errors() if isinstance(error, kinds)), "read")
                     with lock:
-                        errors["timeout"] += 1
-                    continue
-                except httpx.HTTPError:
-                    with lock:
-                        errors["read"] += 1
+                        errors[kind] += 1
                     continue
                 elapsed_ms = (time.perf_counter() - start) * 1000.0
                 with lock:
@@ -704,10 +735,11 @@ def _run_python(
 
 
 def _load(
-    config: HttpBenchConfig, base_url: str, fixtures: Fixtures, name: str, target: LoadTarget,
+    config: HttpBenchConfig, use_wrk: bool, base_url: str, fixtures: Fixtures, name: str, target: LoadTarget,
     concurrency: int, duration_s: int, workdir: Path, timeout_s: float,
 ) -> dict[str, Any]:  # fmt: skip
-    if _client_name(config).startswith("wrk"):
+    """One load run of ``concurrency`` connections for ``duration_s``, by wrk or the Python client."""
+    if use_wrk:
         script = _write_wrk_script(workdir, name, target, fixtures.key)
         return _run_wrk(script, base_url + "/", concurrency, duration_s, config.wrk_threads, timeout_s)
     return _run_python(base_url, target, fixtures.key, concurrency, float(duration_s), timeout_s)
@@ -715,29 +747,45 @@ def _load(
 
 # --- 2. throughput ----------------------------------------------------------------------------------
 
+#: the client timeout of the throughput phases (s): far above any latency they see
+THROUGHPUT_TIMEOUT_S = 30.0
+
 
 def bench_cell(
-    config: HttpBenchConfig,
-    server: Server,
-    fixtures: Fixtures,
-    endpoint: str,
-    concurrency: int,
-    workdir: Path,
-) -> dict[str, Any]:
-    """One endpoint at one concurrency against ``server``: a warm-up run, then the measured one."""
+    config: HttpBenchConfig, server: Server, fixtures: Fixtures, endpoint: str, concurrency: int,
+    workdir: Path, use_wrk: bool,
+) -> dict[str, Any]:  # fmt: skip
+    """One endpoint at one concurrency against ``server``: a warm-up run, then the measured one.
+
+    Halfway through the measured run the client's connections are counted per worker process: the
+    workers share one listening socket and a keep-alive connection stays with the worker that accepted
+    it, so the split (which the kernel decides) bounds what several workers can serve.
+    """
     target = fixtures.targets[endpoint]
     if config.warmup_s > 0:
         _load(
-            config, server.base_url, fixtures, endpoint, target, concurrency, config.warmup_s, workdir, 30.0
-        )
-    measured = _load(config, server.base_url, fixtures, endpoint, target, concurrency, config.duration_s,
-                     workdir, 30.0)  # fmt: skip
+            config, use_wrk, server.base_url, fixtures, endpoint, target, concurrency, config.warmup_s, workdir,
+            THROUGHPUT_TIMEOUT_S,
+        )  # fmt: skip
+    split: list[list[int] | None] = [None]
+    sampler = threading.Timer(
+        config.duration_s / 2, lambda: split.__setitem__(0, server.connections_per_worker())
+    )
+    sampler.start()
+    try:
+        measured = _load(
+            config, use_wrk, server.base_url, fixtures, endpoint, target, concurrency, config.duration_s,
+            workdir, THROUGHPUT_TIMEOUT_S,
+        )  # fmt: skip
+    finally:
+        sampler.cancel()
+        sampler.join()
     answered = sum(measured["statuses"].values())
     attempts = answered + sum(measured["socket_errors"].values())
     ok = sum(n for status, n in measured["statuses"].items() if status.startswith("2"))
     return {
         "endpoint": endpoint, "workers": server.workers, "concurrency": concurrency, **measured,
-        "ok_share": ok / attempts if attempts else None,
+        "ok_share": ok / attempts if attempts else None, "connections_per_worker": split[0],
     }  # fmt: skip
 
 
@@ -749,7 +797,8 @@ def render_in_process(section: dict[str, Any]) -> str:
         for name, s in section.items()
     ]  # fmt: skip
     return table(
-        "In-process pipeline time per call, one compute thread, and the request rate it allows",
+        "In-process pipeline time per call, one compute thread, and the request rate it allows "
+        "(min(workers, cores) ÷ median)",
         ["pipeline", "calls", "median ms", "p95 ms", *(f"limit req/s, {w} worker(s)" for w in workers)],
         rows,
     )
@@ -758,139 +807,238 @@ def render_in_process(section: dict[str, Any]) -> str:
 def render_cells(result: dict[str, Any]) -> str:
     rows = []
     for c in result["cells"]:
-        errors = sum(c["socket_errors"].values())
         rows.append([
             c["endpoint"], c["workers"], c["concurrency"], c["requests"], fmt(c["req_s"], 1, 0),
-            fmt(c["p50_ms"], 1, 2), fmt(c["p99_ms"], 1, 2), fmt(c["ok_share"], 100, 1) + " %", errors,
-            fmt(c["limit_req_s"], 1, 0), fmt(c["ratio"], 1, 2),
+            fmt(c["p50_ms"], 1, 2), fmt(c["p99_ms"], 1, 2), fmt(c["ok_share"], 100, 1) + " %",
+            sum(c["socket_errors"].values()), _split(c.get("connections_per_worker")), fmt(c["limit_req_s"], 1, 0),
+            fmt(c["ratio"], 1, 2),
         ])  # fmt: skip
-    client = result["client"]["name"]
-    threads = result["client"]["threads"]
+    client = result["client"]
+    threads = f", {client['threads']} thread(s)" if client["threads"] else ""
     return table(
-        f"HTTP throughput ({result['database']}; client {client}{f', {threads} thread(s)' if threads else ''}, "
-        "on the same cores as the server; ratio = req/s ÷ in-process limit at the same worker count)",
+        f"HTTP throughput ({result['database']}; client {client['name']}{threads}, on the same cores as the "
+        "server; connections per worker: the kernel's split of the keep-alive connections, sampled mid-run; "
+        "ratio = req/s ÷ in-process limit at the same worker count)",
         ["endpoint", "workers", "concurrency", "requests", "req/s", "p50 ms", "p99 ms", "2xx", "socket errors",
-         "limit req/s", "ratio"],
+         "connections per worker", "limit req/s", "ratio"],
         rows,
     )  # fmt: skip
+
+
+def _split(counts: list[int] | None) -> str:
+    return "—" if counts is None else "/".join(str(n) for n in counts)
 
 
 # --- 3. upload storm --------------------------------------------------------------------------------
 
 
-def bench_storm(config: HttpBenchConfig, fixtures: Fixtures, workdir: Path) -> dict[str, Any]:
-    """50 clients uploading 8 MP frames while a prober checks /healthz (module docstring, 3)."""
-    probes_ms: list[float] = []
-    probe_statuses: Counter[str] = Counter()
-    with Server(config.storm_workers, fixtures.database_url, workdir, max_heavy_requests=None) as server:
-        stop = threading.Event()
+class HealthProber:
+    """GET /healthz every ``interval_s`` (at once when the previous probe took longer: probes never overlap).
 
-        def prober() -> None:
-            due = time.perf_counter()
-            while not stop.is_set():
-                start = time.perf_counter()
-                try:  # a new connection per probe, as a load balancer's or kubelet's health check opens
-                    connection = http.client.HTTPConnection("127.0.0.1", server.port, timeout=5)
-                    connection.request("GET", "/healthz")
-                    response = connection.getresponse()
-                    response.read()
+    ``keep_alive`` False opens a new connection per probe, as a load balancer's or kubelet's check does,
+    so a probe also waits for the server to accept it; True reuses one connection (reopened after an
+    error), which measures the event loop alone.
+    """
+
+    def __init__(self, port: int, interval_s: float, *, keep_alive: bool, timeout_s: float = 5.0) -> None:
+        self.port = port
+        self.interval_s = interval_s
+        self.keep_alive = keep_alive
+        self.timeout_s = timeout_s
+        self.latencies_ms: list[float] = []
+        self.outcomes: Counter[str] = Counter()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._probe, daemon=True)
+
+    def __enter__(self) -> Self:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=self.timeout_s + 5)
+
+    def _probe(self) -> None:
+        connection: http.client.HTTPConnection | None = None
+        due = time.perf_counter()
+        while not self._stop.is_set():
+            start = time.perf_counter()
+            try:
+                if connection is None:
+                    connection = http.client.HTTPConnection("127.0.0.1", self.port, timeout=self.timeout_s)
+                connection.request("GET", "/healthz")
+                response = connection.getresponse()
+                response.read()
+                self.outcomes[str(response.status)] += 1
+                if response.status == 200:
+                    self.latencies_ms.append((time.perf_counter() - start) * 1000.0)
+            except OSError as error:  # refused, reset or timed out: a probe that did not answer
+                self.outcomes[type(error).__name__] += 1
+                if connection is not None:
                     connection.close()
-                    probe_statuses[str(response.status)] += 1
-                    probes_ms.append((time.perf_counter() - start) * 1000.0)
-                except OSError as error:
-                    probe_statuses[type(error).__name__] += 1
-                due += config.storm_probe_interval_s
-                time.sleep(max(0.0, due - time.perf_counter()))
+                connection = None
+            if not self.keep_alive and connection is not None:
+                connection.close()
+                connection = None
+            due += self.interval_s
+            time.sleep(max(0.0, due - time.perf_counter()))
+        if connection is not None:
+            connection.close()
 
-        thread = threading.Thread(target=prober, daemon=True)
-        thread.start()
+    def summary(self) -> dict[str, Any]:
+        probes = self.latencies_ms
+        return {
+            "keep_alive": self.keep_alive, "probes": sum(self.outcomes.values()),
+            "answered": self.outcomes.get("200", 0), "outcomes": dict(self.outcomes), "ms": summarize(probes),
+            "p50_ms": float(np.percentile(probes, 50)) if probes else None,
+            "p99_ms": float(np.percentile(probes, 99)) if probes else None,
+        }  # fmt: skip
+
+
+def probe_healthz_main() -> None:
+    """The probers' process (:func:`bench_storm`): both probers from start until a line arrives on stdin.
+
+    Arguments: ``port interval_s``. Prints ``ready`` once probing, then the summaries as one JSON line.
+    """
+    port, interval_s = int(sys.argv[1]), float(sys.argv[2])
+    with (
+        HealthProber(port, interval_s, keep_alive=False) as fresh,
+        HealthProber(port, interval_s, keep_alive=True) as kept,
+    ):
+        print("ready", flush=True)
+        sys.stdin.readline()
+    print(json.dumps({"healthz": fresh.summary(), "healthz_keep_alive": kept.summary()}), flush=True)
+
+
+def bench_storm(config: HttpBenchConfig, fixtures: Fixtures, workdir: Path) -> dict[str, Any]:
+    """Clients uploading 8 MP frames back to back while two probers check /healthz (module docstring, 3).
+
+    The uploaders are httpx threads: each sends its next frame as soon as the last was answered, stops
+    sending at the end of the run, and waits for the answer to the one in flight up to the client
+    timeout, so a request the server leaves hanging shows as a timeout. The probers run in a process of
+    their own (:func:`probe_healthz_main`), so they share no interpreter lock with the uploaders.
+    """
+    with Server(config.storm_workers, fixtures.database_url, workdir, max_heavy_requests=None) as server:
+        command = [sys.executable, "-c", "from app.bench.http import probe_healthz_main; probe_healthz_main()",
+                   str(server.port), str(config.storm_probe_interval_s)]  # fmt: skip
+        probers = subprocess.Popen(
+            command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+            cwd=Path(__file__).resolve().parents[2],
+        )  # fmt: skip
+        assert probers.stdin is not None and probers.stdout is not None
         try:
-            uploads = _load(
-                config, server.base_url, fixtures, "storm", fixtures.storm, config.storm_clients,
-                config.storm_duration_s, workdir, config.storm_timeout_s,
+            if probers.stdout.readline().strip() != "ready":
+                raise RuntimeError(f"the /healthz probers did not start ({probers.wait(10)})")
+            uploads = _run_python(
+                server.base_url, fixtures.storm, fixtures.key, config.storm_clients,
+                float(config.storm_duration_s), config.storm_timeout_s,
             )  # fmt: skip
+            answer, _ = probers.communicate("stop\n", timeout=60)
+            probes = json.loads(answer)
         finally:
-            stop.set()
-            thread.join(timeout=10)
-    statuses = uploads["statuses"]
-    errors = uploads["socket_errors"]
-    busy = statuses.get("503", 0)
-    other = sum(n for s, n in statuses.items() if s not in ("200", "503"))
+            if probers.poll() is None:
+                probers.kill()
+                probers.wait()
+    statuses, errors = uploads["statuses"], uploads["socket_errors"]
+    refused = statuses.get("503", 0)
     return {
         "workers": config.storm_workers, "clients": config.storm_clients, "duration_s": uploads["duration_s"],
-        "max_heavy_requests": "default",
-        "uploads": {"200": statuses.get("200", 0), "503": busy, "other_status": other,
-                    "connection_errors": errors["connect"] + errors["read"] + errors["write"],
-                    "timeouts": errors["timeout"], "statuses": statuses},
-        "retry_after_on_every_503": uploads["retry_after_503"] == busy, "retry_after_503": uploads["retry_after_503"],
-        "upload_p50_ms": uploads["p50_ms"], "upload_p99_ms": uploads["p99_ms"],
-        "healthz": {"probes": sum(probe_statuses.values()), "answered": probe_statuses.get("200", 0),
-                    "statuses": dict(probe_statuses), "ms": summarize(probes_ms),
-                    "p50_ms": float(np.percentile(probes_ms, 50)) if probes_ms else None,
-                    "p99_ms": float(np.percentile(probes_ms, 99)) if probes_ms else None},
+        "frame_bytes": len(fixtures.storm.bodies[0]), "client_timeout_s": config.storm_timeout_s,
+        "max_heavy_requests": "default (VLP_MAX_HEAVY_REQUESTS unset)",
+        "uploads": {
+            "200": statuses.get("200", 0), "503": refused,
+            "other_status": sum(n for s, n in statuses.items() if s not in ("200", "503")),
+            "connection_errors": errors["connect"] + errors["read"] + errors["write"],
+            "timeouts": errors["timeout"], "statuses": statuses,
+            "p50_ms": uploads["p50_ms"], "p99_ms": uploads["p99_ms"],
+        },
+        "retry_after_503": uploads["retry_after_503"],
+        "retry_after_on_every_503": uploads["retry_after_503"] == refused,
+        **probes,
     }  # fmt: skip
 
 
 def render_storm(section: dict[str, Any]) -> str:
-    u, h = section["uploads"], section["healthz"]
-    row = [
-        section["workers"], section["clients"], fmt(section["duration_s"], 1, 1), u["200"], u["503"],
-        "yes" if section["retry_after_on_every_503"] else "no", u["other_status"], u["connection_errors"],
-        u["timeouts"], f"{h['answered']}/{h['probes']}", fmt(h["p50_ms"], 1, 1), fmt(h["p99_ms"], 1, 1),
-        fmt(h["ms"]["max"], 1, 1),
-    ]  # fmt: skip
+    u = section["uploads"]
+    rows = []
+    for key, connection in (("healthz", "new"), ("healthz_keep_alive", "kept alive")):
+        h = section[key]
+        rows.append([
+            section["workers"], section["clients"], fmt(section["duration_s"], 1, 1), u["200"], u["503"],
+            "yes" if section["retry_after_on_every_503"] else "no", u["other_status"], u["connection_errors"],
+            u["timeouts"], connection, f"{h['answered']}/{h['probes']}", fmt(h["p50_ms"], 1, 1),
+            fmt(h["p99_ms"], 1, 1), fmt(h["ms"]["max"], 1, 1),
+        ])  # fmt: skip
     return table(
-        "Upload storm: clients POSTing 8 MP JPEG frames back to back, default heavy-request budget; "
-        "GET /healthz every 20 ms on a new connection",
+        f"Upload storm: httpx clients POSTing an 8 MP JPEG frame ({section['frame_bytes'] / 1e6:.2f} MB body) "
+        f"back to back (timeout {section['client_timeout_s']:g} s), default heavy-request budget; GET /healthz "
+        "every 20 ms (at once when the previous probe took longer) on a new connection per probe, and on one "
+        "kept-alive connection, from another process",
         ["workers", "clients", "s", "200", "503", "Retry-After on every 503", "other status", "connection errors",
-         "timeouts", "healthz answered", "healthz p50 ms", "healthz p99 ms", "healthz max ms"],
-        [row],
+         "timeouts", "probe connection", "healthz answered", "healthz p50 ms", "healthz p99 ms", "healthz max ms"],
+        rows,
     )  # fmt: skip
 
 
 # --- targets ---------------------------------------------------------------------------------------
 
 
+def _target(target: str, measured: str | None, met: bool | None) -> dict[str, Any]:
+    return {"target": target, "measured": measured, "met": met}
+
+
 def evaluate_targets(result: dict[str, Any]) -> list[dict[str, Any]]:
-    """The issue's targets against this run (met: True/False; None when the run has no such cell)."""
+    """The issue's targets against this run (met: True/False; None when the run has no cell for it).
+
+    The req/s targets take the endpoint's best concurrency at :data:`TARGET_WORKERS` workers; the route
+    latency target is read at concurrency 1 (at higher concurrency p50 is mostly queueing).
+    """
     cells = result["cells"]
-
-    def best(endpoint: str, workers: int) -> dict[str, Any] | None:
-        chosen = [c for c in cells if c["endpoint"] == endpoint and c["workers"] == workers and c["req_s"]]
-        return max(chosen, key=lambda c: c["req_s"]) if chosen else None
-
     targets: list[dict[str, Any]] = []
     for endpoint, goal in (("pd", TARGET_PD_REQ_S), ("camera", TARGET_CAMERA_REQ_S)):
-        cell = best(endpoint, TARGET_WORKERS)
-        req_s = None if cell is None else cell["req_s"]
-        ratio = None if cell is None else cell["ratio"]
-        where = "" if cell is None else f" (concurrency {cell['concurrency']})"
-        targets.append({"target": f"{endpoint} ≥ {goal:g} req/s at {TARGET_WORKERS} workers", "measured":
-                        None if req_s is None else f"{req_s:.0f} req/s{where}", "met": None if req_s is None else req_s >= goal})  # fmt: skip
-        targets.append({"target": f"{endpoint} ≥ {TARGET_RATIO:g} × in-process limit at {TARGET_WORKERS} workers",
-                        "measured": None if ratio is None else f"{ratio:.2f}", "met": None if ratio is None else ratio >= TARGET_RATIO})  # fmt: skip
+        chosen = [
+            c for c in cells if c["endpoint"] == endpoint and c["workers"] == TARGET_WORKERS and c["req_s"]
+        ]
+        best = max(chosen, key=lambda c: c["req_s"]) if chosen else None
+        at = f"at {TARGET_WORKERS} workers"
+        if best is None:
+            targets.append(_target(f"{endpoint} ≥ {goal:g} req/s {at}", None, None))
+            targets.append(_target(f"{endpoint} ≥ {TARGET_RATIO:g} × in-process limit {at}", None, None))
+            continue
+        where = f" (concurrency {best['concurrency']})"
+        targets.append(_target(f"{endpoint} ≥ {goal:g} req/s {at}", f"{best['req_s']:.0f} req/s{where}",
+                               best["req_s"] >= goal))  # fmt: skip
+        ratio = best["ratio"]
+        targets.append(_target(f"{endpoint} ≥ {TARGET_RATIO:g} × in-process limit {at}",
+                               None if ratio is None else f"{ratio:.2f}{where}",
+                               None if ratio is None else ratio >= TARGET_RATIO))  # fmt: skip
     for c in cells:
-        if c["endpoint"] == "route" and c["concurrency"] == 1:
-            p50 = c["p50_ms"]
-            targets.append({"target": f"route p50 ≤ {TARGET_ROUTE_P50_MS:g} ms ({c['workers']} worker(s), concurrency 1)",
-                            "measured": None if p50 is None else f"{p50:.2f} ms", "met": None if p50 is None else p50 <= TARGET_ROUTE_P50_MS})  # fmt: skip
+        if c["endpoint"] == "route" and c["concurrency"] == 1 and c["p50_ms"] is not None:
+            label = f"route p50 ≤ {TARGET_ROUTE_P50_MS:g} ms ({c['workers']} worker(s), concurrency 1)"
+            targets.append(_target(label, f"{c['p50_ms']:.2f} ms", c["p50_ms"] <= TARGET_ROUTE_P50_MS))
     storm = result["storm"]
+    during = f"during {storm['clients']} concurrent 8 MP uploads ({storm['workers']} worker(s))"
     p99 = storm["healthz"]["p99_ms"]
-    label = f"during {storm['clients']} concurrent 8 MP uploads ({storm['workers']} worker(s))"
-    targets.append({"target": f"{label}: /healthz p99 < {TARGET_HEALTHZ_P99_MS:g} ms",
-                    "measured": None if p99 is None else f"{p99:.1f} ms", "met": None if p99 is None else p99 < TARGET_HEALTHZ_P99_MS})  # fmt: skip
+    answered_all = storm["healthz"]["answered"] == storm["healthz"]["probes"]
+    answered = f"{storm['healthz']['answered']}/{storm['healthz']['probes']} answered"
+    kept = fmt(storm["healthz_keep_alive"]["p99_ms"], 1, 1)
+    targets.append(
+        _target(
+            f"{during}: /healthz p99 < {TARGET_HEALTHZ_P99_MS:g} ms (a new connection per probe)",
+            None if p99 is None else f"{p99:.1f} ms, {answered}; kept-alive connection: {kept} ms",
+            None if p99 is None else p99 < TARGET_HEALTHZ_P99_MS and answered_all,
+        )
+    )
     u = storm["uploads"]
-    refused_cleanly = (u["timeouts"] == 0 and u["other_status"] == 0 and u["connection_errors"] == 0
-                       and storm["retry_after_on_every_503"])  # fmt: skip
-    targets.append({"target": f"{label}: excess work gets 503 (with Retry-After), never a timeout",
-                    "measured": f"{u['503']} × 503, {u['timeouts']} timeouts, {u['other_status']} other, "
-                                f"{u['connection_errors']} connection errors", "met": refused_cleanly})  # fmt: skip
+    clean = u["timeouts"] == 0 and u["other_status"] == 0 and u["connection_errors"] == 0
+    targets.append(_target(f"{during}: excess work gets 503 with Retry-After, never a timeout",
+                           f"{u['503']} × 503, {u['timeouts']} timeouts, {u['other_status']} other statuses, "
+                           f"{u['connection_errors']} connection errors",
+                           clean and storm["retry_after_on_every_503"]))  # fmt: skip
     return targets
 
 
 def render_targets(targets: list[dict[str, Any]]) -> str:
-    rows = [
-        [t["target"], t["measured"] or "—", {True: "met", False: "NOT met", None: "—"}[t["met"]]]
-        for t in targets
-    ]
+    status = {True: "met", False: "NOT met", None: "—"}
+    rows = [[t["target"], t["measured"] or "—", status[t["met"]]] for t in targets]
     return table("Targets (reported, not asserted)", ["target", "measured", "status"], rows)

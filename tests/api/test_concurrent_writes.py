@@ -17,7 +17,6 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.config import Settings
-
 from app.persistence.session import make_session_factory, session_scope
 from app.services.demo import load_demo
 from app.simulation.photodiode import paper_c_leds, paper_c_receiver, simulate_powers
