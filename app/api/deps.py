@@ -2,31 +2,43 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass
 from typing import Annotated
 
+import anyio.to_thread
 from fastapi import Depends, Path, Query, Request
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
-from app.api.auth_gate import AUTHENTICATED_KEY, presented_key, register_role_dependency
+from app.api.auth_gate import AUTHENTICATED_KEY, admit, presented_key, register_role_dependency
 from app.api.schemas.common import MAX_DB_ID
 from app.config import Settings
 from app.services import api_keys
 
+# The dependencies below are ``async`` although they do no I/O: FastAPI runs a sync dependency in the
+# thread pool, one hop per dependency, which cost a photodiode fix four thread hops besides its endpoint's.
 
-def get_settings_dep(request: Request) -> Settings:
+
+async def get_settings_dep(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_session(request: Request) -> Iterator[Session]:
-    """One session per request; services commit, anything left uncommitted is rolled back on close."""
+async def get_session(request: Request) -> AsyncIterator[Session]:
+    """One session per request; services commit, anything left uncommitted is rolled back on close.
+
+    Creating a session connects nothing (it connects on first use, in the endpoint's thread). Closing one
+    that still holds a transaction rolls it back over the connection, so that close runs in a worker
+    thread; closing an idle one (the services end their transactions) is bookkeeping, done here.
+    """
     session: Session = request.app.state.session_factory()
     try:
         yield session
     finally:
-        session.close()
+        if session.in_transaction():
+            await anyio.to_thread.run_sync(session.close)
+        else:
+            session.close()
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings_dep)]
@@ -41,7 +53,7 @@ _api_key_header = APIKeyHeader(
 _bearer = HTTPBearer(auto_error=False, description="The same API key as a bearer token.")
 
 
-def require_role(role: str) -> Callable[..., api_keys.KeyGrant | None]:
+def require_role(role: str) -> Callable[..., Awaitable[api_keys.KeyGrant | None]]:
     """A dependency that admits keys whose role grants ``role`` (admin ⊇ device ⊇ viewer).
 
     It is registered with :mod:`app.api.auth_gate`, whose middleware checks the key from the headers
@@ -50,9 +62,8 @@ def require_role(role: str) -> Callable[..., api_keys.KeyGrant | None]:
     authenticates by itself, after FastAPI has read the body.
     """
 
-    def check(
+    async def check(
         request: Request,
-        session: SessionDep,
         _key_header: Annotated[str | None, Depends(_api_key_header)],
         _bearer_token: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
     ) -> api_keys.KeyGrant | None:
@@ -63,8 +74,7 @@ def require_role(role: str) -> Callable[..., api_keys.KeyGrant | None]:
         if admitted is not None:
             row = api_keys.check_grant(admitted, role)
         else:
-            cache = getattr(request.app.state, "key_cache", None)
-            row = api_keys.authorize(session, presented_key(request.headers), role, cache)
+            row = await admit(request.app, presented_key(request.headers), role)
         request.state.api_key_id = row.id
         return row
 
@@ -86,7 +96,7 @@ class PageQuery:
     offset: int
 
 
-def read_page_query(
+async def read_page_query(
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
     offset: Annotated[int, Query(ge=0, le=2**62)] = 0,
 ) -> PageQuery:

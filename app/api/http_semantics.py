@@ -159,7 +159,7 @@ def _versions(tags: TagList, *, strong: bool) -> ETagList:
     return frozenset(version for version in versions if version is not None)
 
 
-def read_conditions(
+async def read_conditions(
     if_match: Annotated[
         str | None,
         Header(

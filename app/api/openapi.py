@@ -574,6 +574,7 @@ def route_error_statuses(operation: Operation) -> dict[int, str]:
     takes a request body (malformed, too slow, too large)        400, 408, 413
     takes any parameter or a body                                422
     opens a database session (:func:`app.api.deps.get_session`)  503
+    or needs a key (read from the database unless cached)
     is heavy work (:func:`app.api.auth_gate.heavy_work`)          503 (the worker is full)
     ===========================================================  ==============================
 
@@ -610,7 +611,7 @@ def route_error_statuses(operation: Operation) -> dict[int, str]:
         statuses[413] = _UPLOAD_TOO_LARGE if multipart else ERROR_DESCRIPTIONS[413]
     if spec.get("parameters") or has_body:
         statuses[422] = ERROR_DESCRIPTIONS[422]
-    if get_session in calls:
+    if get_session in calls or role is not None:  # a key not cached yet is read from the database
         statuses[503] = ERROR_DESCRIPTIONS[503]
     if getattr(route.endpoint, "vlp_heavy_work", False):
         statuses[503] = _WORKER_BUSY
