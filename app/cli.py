@@ -345,6 +345,31 @@ def bench_stream(
     stream.run(config, out, out.parent / "work")
 
 
+@bench_app.command("http")
+def bench_http(
+    smoke: Annotated[bool, typer.Option("--smoke", help="A tiny run (CI smoke test).")] = False,
+    duration_s: Annotated[int, typer.Option(help="Seconds per throughput cell.")] = 5,
+    database_url: Annotated[
+        str | None,
+        typer.Option(
+            help="Serve this (migrated here) database instead of a fresh SQLite file.", show_default=False
+        ),
+    ] = None,
+    out: Annotated[Path, typer.Option(help="JSON output file.")] = Path("bench-results/http.json"),
+) -> None:
+    """The service over HTTP: PD fix, camera fix (1080p JPEG) and route at 1 and 2 workers, an upload storm."""
+    import dataclasses
+
+    from app.bench import http
+
+    config = (
+        http.SMOKE
+        if smoke
+        else dataclasses.replace(http.HttpBenchConfig(), duration_s=duration_s, database_url=database_url)
+    )
+    http.run(config, out, out.parent / "work-http")
+
+
 @bench_app.command("provision")
 def bench_provision(
     smoke: Annotated[bool, typer.Option("--smoke", help="A tiny run (CI smoke test).")] = False,

@@ -158,6 +158,14 @@ class Settings(BaseSettings):
         "request reads it). Revocations through the API reach every worker at once through the broker; "
         "this bounds how long a key revoked any other way (the CLI without Redis) still works.",
     )
+    venue_cache_check_s: float = Field(
+        1.0,
+        ge=0,
+        le=3600,
+        description="How long a worker uses a venue's cached LED map without checking its version (s; 0: "
+        "check on every fix). Map writes through the API evict it from every worker at once (through the "
+        "broker); this bounds how stale a map written any other way can be.",
+    )
     rate_limit_per_minute: int = Field(
         0,
         ge=0,

@@ -18,7 +18,7 @@ from sqlalchemy.exc import OperationalError, ProgrammingError
 
 from app import __version__
 from app.api import dashboard
-from app.api.auth_gate import AuthGateMiddleware, HeavySlots
+from app.api.auth_gate import VENUE_CHANGED, AuthGateMiddleware, HeavySlots
 from app.api.middleware import BodyDeadlineMiddleware, BodySizeLimitMiddleware, RequestContextMiddleware
 from app.api.openapi import install_openapi
 from app.api.problems import install_problem_handlers
@@ -70,7 +70,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await rate_limiter.start()
         app.state.rate_limiter = rate_limiter
         app.state.heavy_slots = HeavySlots(settings.max_heavy_requests, settings.heavy_retry_after_s)
-        app.state.snapshots = VenueSnapshotCache()
+        snapshots = VenueSnapshotCache(settings.venue_cache_check_s)
+        app.state.snapshots = snapshots
+        broker.add_control_listener(lambda message: _forget_changed_venue(snapshots, message))
         app.state.tracks = DeviceTracks()
         # provisioning workers; the sweep resumes jobs a stopped worker left (here or on another replica)
         provisioning = ProvisioningRunner(app.state.session_factory, settings)
@@ -125,6 +127,13 @@ def _forget_revoked_key(cache: api_keys.KeyCache, message: dict[str, object]) ->
         cache.evict(str(message["key_hash"]))
     elif message.get("kind") == api_keys.KEYS_CHANGED:
         cache.clear()
+
+
+def _forget_changed_venue(snapshots: VenueSnapshotCache, message: dict[str, object]) -> None:
+    """The broker's control listener: a venue written through any worker is read afresh by this one."""
+    venue_id = message.get("venue_id")
+    if message.get("kind") == VENUE_CHANGED and isinstance(venue_id, int):
+        snapshots.evict(venue_id)
 
 
 def limit_compute_threads(threads: int) -> None:

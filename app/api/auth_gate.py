@@ -34,7 +34,7 @@ from starlette.datastructures import Headers
 from starlette.requests import Request
 from starlette.responses import Response
 from starlette.routing import BaseRoute
-from starlette.types import ASGIApp, Receive, Scope, Send
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app import observability
 from app.api.middleware import AUTHENTICATED_KEY, REQUIRED_ROLE, ROUTE_TEMPLATE, announces_body
@@ -96,6 +96,8 @@ class RouteRole:
     template: str = ""
     #: an image fix or calibration: admitted only while the worker has a free heavy slot
     heavy: bool = False
+    #: a write (non-GET) on a venue's path that leaves its map alone (a fix, a route, a track)
+    keeps_map: bool = False
 
 
 #: a path parameter's convertor (``{venue_id:id}``), left out of the metrics' route label
@@ -107,6 +109,20 @@ _HEAVY_ATTRIBUTE = "vlp_heavy_work"
 def heavy_work(endpoint: Callable[..., Any]) -> Callable[..., Any]:
     """Mark a route's endpoint as heavy (an image decode or a calibration): bounded per worker."""
     setattr(endpoint, _HEAVY_ATTRIBUTE, True)
+    return endpoint
+
+
+#: attribute :func:`keeps_map` sets on an endpoint
+_KEEPS_MAP_ATTRIBUTE = "vlp_keeps_map"
+
+
+def keeps_map(endpoint: Callable[..., Any]) -> Callable[..., Any]:
+    """Mark a POST on a venue's path that changes nothing of the venue (a fix, a route): no cache eviction.
+
+    Every other non-GET request on a ``/venues/{venue_id}/…`` path evicts the venue from every worker's
+    snapshot cache when it is answered (:class:`AuthGateMiddleware`), so a map write is seen at once.
+    """
+    setattr(endpoint, _KEEPS_MAP_ATTRIBUTE, True)
     return endpoint
 
 
@@ -128,6 +144,7 @@ def route_roles(routes: Iterable[BaseRoute]) -> list[RouteRole]:
                 role=dependency_role(getattr(route, "dependant", None)),
                 template=_CONVERTOR.sub("}", str(getattr(route, "path", ""))),
                 heavy=bool(getattr(getattr(route, "endpoint", None), _HEAVY_ATTRIBUTE, False)),
+                keeps_map=bool(getattr(getattr(route, "endpoint", None), _KEEPS_MAP_ATTRIBUTE, False)),
             )
         )
     return table
@@ -141,6 +158,7 @@ class RouteMatch:
     venue_id: int | None
     template: str = ""
     heavy: bool = False
+    keeps_map: bool = False
 
 
 def match_route(table: list[RouteRole], scope: Scope) -> RouteMatch:
@@ -159,7 +177,7 @@ def match_route(table: list[RouteRole], scope: Scope) -> RouteMatch:
         if matched and (route.methods is None or method in route.methods):
             venue = matched.groupdict().get("venue_id")
             venue_id = int(venue) if venue is not None and venue.isdigit() and len(venue) <= 18 else None
-            return RouteMatch(route.role, venue_id, route.template, route.heavy)
+            return RouteMatch(route.role, venue_id, route.template, route.heavy, route.keeps_map)
     return RouteMatch(None, None)
 
 
@@ -234,6 +252,8 @@ class AuthGateMiddleware:
                 await _answer_with_app_handler(application, scope, receive, send, error)
                 return
             scope[AUTHENTICATED_KEY] = grant
+        if route.venue_id is not None and not route.keeps_map and scope["method"] not in _READ_METHODS:
+            send = _evicting_on_answer(application, route.venue_id, send)
         slots: HeavySlots | None = getattr(application.state, "heavy_slots", None)
         if not route.heavy or slots is None:
             await self.app(scope, receive, send)
@@ -249,6 +269,34 @@ class AuthGateMiddleware:
             await self.app(scope, receive, send)
         finally:
             slots.release()
+
+
+_READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+
+
+def _evicting_on_answer(application: Starlette, venue_id: int, send: Send) -> Send:
+    """``send``, which first drops the venue from the snapshot caches when the (possible) write is answered.
+
+    Evicted as the response starts — after the write committed, before the client can send its next
+    request — here at once, and in every other worker through the broker's control channel.
+    """
+
+    async def send_and_evict(message: Message) -> None:
+        if message["type"] == "http.response.start":
+            snapshots = getattr(application.state, "snapshots", None)
+            if snapshots is not None:
+                snapshots.evict(venue_id)
+            broker = getattr(application.state, "broker", None)
+            if broker is not None:  # a Redis publish: off the event loop
+                notice = {"kind": VENUE_CHANGED, "venue_id": venue_id}
+                await anyio.to_thread.run_sync(broker.publish_control, notice)
+        await send(message)
+
+    return send_and_evict
+
+
+#: the control-channel message kind that tells every worker to drop a venue from its snapshot cache
+VENUE_CHANGED = "venue_changed"
 
 
 class HeavySlots:

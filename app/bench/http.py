@@ -20,14 +20,15 @@ URL is given), on fixtures built in-process before it starts:
    warm-up, then the measured run: requests per second, p50/p99 latency, the share of 2xx answers, and
    how the kernel split the connections over the workers (they share one listening socket; a kept-alive
    connection stays with its worker). The server runs with ``VLP_MAX_HEAVY_REQUESTS`` above every
-   concurrency, so no camera fix is refused. Without ``wrk`` a Python client (httpx, one thread per
-   connection) does the same; the JSON says which ran. The load generator runs on the same cores as the
-   server and takes its share of them.
-3. **Upload storm** — 2 workers with the default heavy-request budget: 50 client threads (httpx) each
-   POST an 8 MP (3264×2448) JPEG frame over and over (a refused one is sent again at once), while two
-   probers in another process ``GET /healthz`` every 20 ms, one on a new connection per probe (as a load
-   balancer or kubelet does), one on a kept-alive connection. Reported: the probes' latency, the
-   uploads' outcomes (200, 503, other, timeouts at 30 s) and whether every 503 carried ``Retry-After``.
+   concurrency, so no camera fix is refused. Without ``wrk`` a Python client (``http.client``, one
+   thread per connection) does the same; the JSON says which ran. The load generator runs on the same
+   cores as the server and takes its share of them.
+3. **Upload storm** — 2 workers with the default heavy-request budget: 50 client threads
+   (``http.client``) each POST an 8 MP (3264×2448) JPEG frame over and over (a refused one is sent again
+   at once), while two probers in another process ``GET /healthz`` every 20 ms, one on a new connection
+   per probe (as a load balancer or kubelet does), one on a kept-alive connection. Reported: the probes'
+   latency, the uploads' outcomes (200, 503, other, timeouts at 30 s; the request in flight at the end
+   is awaited) and whether every 503 carried ``Retry-After``.
 """
 
 from __future__ import annotations
@@ -134,7 +135,7 @@ def run(config: HttpBenchConfig, out: Path, workdir: Path) -> dict[str, Any]:
     for workers in config.workers:
         with Server(workers, fixtures.database_url, workdir, config.throughput_max_heavy_requests) as server:
             if fixtures.camera_http_fix is None:
-                fixtures.camera_http_fix = _camera_fix_over_http(server.base_url, fixtures)
+                fixtures.camera_http_fix = _camera_fix_over_http(server, fixtures)
                 result["fixtures"]["camera"]["http_fix"] = fixtures.camera_http_fix
                 if not fixtures.camera_http_fix["has_position"]:
                     print(f"warning: the camera fix over HTTP has no position: {fixtures.camera_http_fix}")
@@ -354,19 +355,22 @@ def _camera_frame(
     return encoded.tobytes(), json.dumps({"camera_profile_id": profile_id, "imu": imu})
 
 
-def _camera_fix_over_http(base_url: str, fixtures: Fixtures) -> dict[str, Any]:
+def _camera_fix_over_http(server: Server, fixtures: Fixtures) -> dict[str, Any]:
     """POST the camera body once: status and whether the fix has a position (checked before timing)."""
-    import httpx
-
     target = fixtures.targets["camera"]
-    response = httpx.post(
-        base_url + target.path, content=target.bodies[0], timeout=60,
-        headers={"Content-Type": target.content_type, "X-API-Key": fixtures.key},
-    )  # fmt: skip
-    payload = response.json() if response.headers.get("content-type", "").endswith("json") else {}
+    connection = http.client.HTTPConnection("127.0.0.1", server.port, timeout=60)
+    try:
+        headers = {"Content-Type": target.content_type, "X-API-Key": fixtures.key}
+        connection.request("POST", target.path, body=target.bodies[0], headers=headers)
+        response = connection.getresponse()
+        answer = response.read()
+    finally:
+        connection.close()
+    kind = response.getheader("Content-Type") or ""
+    payload = json.loads(answer) if kind.endswith("json") else {}
     return {
-        "status": response.status_code,
-        "has_position": response.status_code == 200 and payload.get("position") is not None,
+        "status": response.status,
+        "has_position": response.status == 200 and payload.get("position") is not None,
         "no_fix_reason": payload.get("no_fix_reason"),
     }
 
@@ -547,9 +551,7 @@ def _client_name(config: HttpBenchConfig) -> str:
     if config.client == "wrk" and wrk is None:
         raise RuntimeError("client 'wrk' asked for, but wrk is not installed")
     if config.client == "python" or wrk is None:
-        import httpx
-
-        return f"python httpx {httpx.__version__} (one thread per connection)"
+        return "python http.client (one thread per connection)"
     version = subprocess.run([wrk, "-v"], capture_output=True, text=True, check=False).stdout.split("\n")[0]
     return "wrk " + (version.split()[1] if len(version.split()) > 1 else "")
 
@@ -673,22 +675,18 @@ def _run_wrk(
     return parse_wrk(done.stdout)
 
 
-def _httpx_errors() -> tuple[tuple[str, type[Exception]], ...]:
-    import httpx
-
-    return (("timeout", httpx.TimeoutException), ("connect", httpx.ConnectError), ("write", httpx.WriteError))
-
-
 def _run_python(
     base_url: str, target: LoadTarget, key: str, concurrency: int, duration_s: float, timeout_s: float
 ) -> dict[str, Any]:
-    """The wrk measurement with httpx: ``concurrency`` threads, one keep-alive connection each.
+    """The wrk measurement in Python: ``concurrency`` threads, one keep-alive connection each (reopened
+    when the server closes it, as after a 503).
 
-    No request starts after ``duration_s``; the one in flight then is still awaited (up to ``timeout_s``),
-    so a request left hanging counts as a timeout rather than vanishing at the end of the run.
+    Plain ``http.client`` (the body goes out in one ``sendall``, without the interpreter lock) keeps the
+    client's own cost low. No request starts after ``duration_s``; the one in flight then is still
+    awaited (up to ``timeout_s``), so a request left hanging counts as a timeout rather than vanishing at
+    the end of the run.
     """
-    import httpx
-
+    host, port = base_url.removeprefix("http://").rsplit(":", 1)
     latencies_ms: list[float] = []
     statuses: Counter[str] = Counter()
     errors: Counter[str] = Counter()
@@ -698,24 +696,40 @@ def _run_python(
     deadline = time.perf_counter() + duration_s
 
     def worker(index: int) -> None:
-        with httpx.Client(base_url=base_url, timeout=timeout_s) as client:
-            k = index
-            while time.perf_counter() < deadline:
-                body = target.bodies[k % len(target.bodies)]
-                k += 1
-                start = time.perf_counter()
-                try:
-                    response = client.post(target.path, content=body, headers=headers)
-                except httpx.HTTPError as error:
-                    kind = next((name for name, kinds in _httpx_errors() if isinstance(error, kinds)), "read")
-                    with lock:
-                        errors[kind] += 1
-                    continue
-                elapsed_ms = (time.perf_counter() - start) * 1000.0
+        connection: http.client.HTTPConnection | None = None
+        k = index
+        while time.perf_counter() < deadline:
+            body = target.bodies[k % len(target.bodies)]
+            k += 1
+            start = time.perf_counter()
+            stage = "connect"
+            try:
+                if connection is None:
+                    connection = http.client.HTTPConnection(host, int(port), timeout=timeout_s)
+                    connection.connect()
+                stage = "write"
+                connection.request("POST", target.path, body=body, headers=headers)
+                stage = "read"
+                response = connection.getresponse()
+                response.read()
+            except (OSError, http.client.HTTPException) as error:  # refused, reset, timed out, no answer
+                kind = "timeout" if isinstance(error, TimeoutError) else stage
                 with lock:
-                    latencies_ms.append(elapsed_ms)
-                    statuses[str(response.status_code)] += 1
-                    retry[0] += int(response.status_code == 503 and "retry-after" in response.headers)
+                    errors["read" if isinstance(error, http.client.HTTPException) else kind] += 1
+                if connection is not None:
+                    connection.close()
+                connection = None
+                continue
+            elapsed_ms = (time.perf_counter() - start) * 1000.0
+            with lock:
+                latencies_ms.append(elapsed_ms)
+                statuses[str(response.status)] += 1
+                retry[0] += int(response.status == 503 and response.getheader("Retry-After") is not None)
+            if response.will_close:
+                connection.close()
+                connection = None
+        if connection is not None:
+            connection.close()
 
     started = time.perf_counter()
     threads = [threading.Thread(target=worker, args=(i,)) for i in range(concurrency)]
@@ -913,7 +927,7 @@ def probe_healthz_main() -> None:
 def bench_storm(config: HttpBenchConfig, fixtures: Fixtures, workdir: Path) -> dict[str, Any]:
     """Clients uploading 8 MP frames back to back while two probers check /healthz (module docstring, 3).
 
-    The uploaders are httpx threads: each sends its next frame as soon as the last was answered, stops
+    The uploaders are Python threads (:func:`_run_python`): each sends its next frame as soon as the last was answered, stops
     sending at the end of the run, and waits for the answer to the one in flight up to the client
     timeout, so a request the server leaves hanging shows as a timeout. The probers run in a process of
     their own (:func:`probe_healthz_main`), so they share no interpreter lock with the uploaders.
@@ -970,7 +984,7 @@ def render_storm(section: dict[str, Any]) -> str:
             fmt(h["p99_ms"], 1, 1), fmt(h["ms"]["max"], 1, 1),
         ])  # fmt: skip
     return table(
-        f"Upload storm: httpx clients POSTing an 8 MP JPEG frame ({section['frame_bytes'] / 1e6:.2f} MB body) "
+        f"Upload storm: Python clients POSTing an 8 MP JPEG frame ({section['frame_bytes'] / 1e6:.2f} MB body) "
         f"back to back (timeout {section['client_timeout_s']:g} s), default heavy-request budget; GET /healthz "
         "every 20 ms (at once when the previous probe took longer) on a new connection per probe, and on one "
         "kept-alive connection, from another process",

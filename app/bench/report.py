@@ -89,7 +89,7 @@ _REGION = re.compile(
 
 
 def _renderers() -> dict[str, Callable[[dict[str, Any]], str]]:
-    from app.bench import camera, navigation, pd, provision, stereo, stream
+    from app.bench import camera, http, navigation, pd, provision, stereo, stream
 
     return {
         "camera": camera.render,
@@ -100,6 +100,7 @@ def _renderers() -> dict[str, Callable[[dict[str, Any]], str]]:
         "stream": stream.render,
         "provision": provision.render,
         "stereo": stereo.render,
+        "http": http.render,
     }
 
 

@@ -22,14 +22,15 @@ from app.algorithms.navigation import (
     plan_grid,
     validate_graph,
 )
+from app.algorithms.venue import VenueSnapshot
 from app.errors import InvalidInput, NotFound
 from app.persistence import models
-from app.persistence.queries import get_or_404
+from app.persistence.queries import not_found
+from app.services.snapshots import VenueSnapshotCache
 from app.services.venues import (
+    BOX_TOLERANCE_M,
     IfMatch,
     bump_map_version,
-    get_venue,
-    led_inside_venue,
     locked_map,
     read_one_version,
 )
@@ -102,7 +103,7 @@ def put_path_graph(
 def generate_from_led_grid(session: Session, venue_id: int, conditions: IfMatch = None) -> StoredGraph:
     """Paper A's safe paths: the grid lines through the venue's LEDs, between the outer ones."""
     with locked_map(session, venue_id, conditions) as venue:
-        xs, ys = _led_grid_lines(venue, _stored_led_positions(session, venue_id))
+        xs, ys = _led_grid_lines(venue.id, _stored_led_positions(session, venue_id))
         return _store_graph(session, venue, grid_graph(xs, ys), "led_grid")
 
 
@@ -150,38 +151,36 @@ def _stored_led_positions(session: Session, venue_id: int) -> list[tuple[float, 
 
 
 def _led_grid_lines(
-    venue: models.Venue, positions: Sequence[tuple[float, float]]
+    venue_id: int, positions: Sequence[tuple[float, float]]
 ) -> tuple[list[float], list[float]]:
     if len(positions) < 4:
-        raise InvalidInput(f"venue {venue.id} has {len(positions)} LED(s); a grid needs at least 2 × 2")
+        raise InvalidInput(f"venue {venue_id} has {len(positions)} LED(s); a grid needs at least 2 × 2")
     try:
         xs, ys = grid_lines_from_leds(list(positions))
     except ValueError as error:
-        raise InvalidInput(f"the LEDs of venue {venue.id} do not form a grid: {error}") from error
+        raise InvalidInput(f"the LEDs of venue {venue_id} do not form a grid: {error}") from error
     return list(xs), list(ys)
 
 
 # --- routes ----------------------------------------------------------------------------------------
 
-#: (venue id, venue created_at, venue updated_at, map version) -> the venue's validated graph and its index.
-#: map_version changes with every graph write, updated_at with the venue's size, created_at tells a
-#: recreated venue that reuses an id from the deleted one; so an entry is never older than the database.
+#: (venue id, venue map_version, venue updated_at) -> the venue's validated graph and its index.
+#: map_version changes with every graph write, updated_at with the venue's size; an entry whose venue was
+#: deleted and whose id was reused (SQLite) is told apart by the stored graph's revision, checked on a miss.
 _GRAPH_CACHE: OrderedDict[tuple[Any, ...], tuple[StoredGraph, GraphIndex]] = OrderedDict()
 _GRAPH_CACHE_SIZE = 64
 _GRAPH_LOCK = Lock()
 
 
-def _graph_stamp(venue: models.Venue) -> tuple[Any, ...]:
-    return (venue.id, venue.created_at, venue.updated_at, venue.map_version)
-
-
-def _indexed_graph(session: Session, venue: models.Venue) -> tuple[StoredGraph, GraphIndex]:
-    """The venue's stored graph and its GraphIndex: read, validated and indexed once per map version."""
-    stamp = _graph_stamp(venue)
+def _indexed_graph(
+    session: Session, venue: VenueSnapshot, stamp: tuple[Any, ...]
+) -> tuple[StoredGraph, GraphIndex]:
+    """The venue's stored graph and its GraphIndex: read, validated and indexed once per venue version."""
+    key = (venue.id, *stamp)
     with _GRAPH_LOCK:
-        cached = _GRAPH_CACHE.get(stamp)
+        cached = _GRAPH_CACHE.get(key)
         if cached is not None:
-            _GRAPH_CACHE.move_to_end(stamp)
+            _GRAPH_CACHE.move_to_end(key)
             return cached
     stored = get_path_graph(session, venue.id)
     try:
@@ -192,7 +191,7 @@ def _indexed_graph(session: Session, venue: models.Venue) -> tuple[StoredGraph, 
         ) from error
     if stored.map_version == venue.map_version:  # else a write came between the two reads: do not keep it
         with _GRAPH_LOCK:
-            _GRAPH_CACHE[stamp] = (stored, index)
+            _GRAPH_CACHE[key] = (stored, index)
             while len(_GRAPH_CACHE) > _GRAPH_CACHE_SIZE:
                 _GRAPH_CACHE.popitem(last=False)
     return stored, index
@@ -212,25 +211,32 @@ def plan_route(
     start_xy: tuple[float, float],
     target: RouteTarget,
     planner: Planner = "graph",
+    *,
+    snapshots: VenueSnapshotCache | None = None,
 ) -> tuple[Route, dict[str, Any]]:
-    """Plan a route; returns the route and a description of the resolved target."""
-    venue = get_venue(session, venue_id)
-    if not led_inside_venue(venue, start_xy[0], start_xy[1], 0.0):
+    """Plan a route; returns the route and a description of the resolved target.
+
+    The venue and its LEDs come from the worker's ``snapshots`` (no query while they are current), the
+    graph from its cache per venue version.
+    """
+    cache = snapshots if snapshots is not None else VenueSnapshotCache()
+    venue, stamp = cache.load_with_stamp(session, venue_id)
+    if not _inside(venue, *start_xy):
         raise InvalidInput(
             f"the start ({start_xy[0]}, {start_xy[1]}) m lies outside venue {venue_id} "
             f"({venue.size_x_m} × {venue.size_y_m} m)"
         )
-    target_xy, resolved = _resolve_target(session, venue, target)
+    target_xy, resolved = _resolve_target(venue, target)
     if planner == "grid":
         if target_xy is None:
             raise InvalidInput("the grid planner routes to LEDs or points, not to node keys")
-        xs, ys = _led_grid_lines(venue, [(led.x_m, led.y_m) for led in venue.leds])
+        xs, ys = _led_grid_lines(venue.id, [(led.x_m, led.y_m) for led in venue.leds])
         route = plan_grid(
             start_xy, target_xy, xs, ys, size_x_m=venue.size_x_m, size_y_m=venue.size_y_m,
             y_axis_azimuth_deg=venue.y_axis_azimuth_deg,
         )  # fmt: skip
         return route, resolved
-    stored, index = _indexed_graph(session, venue)
+    stored, index = _indexed_graph(session, venue, stamp)
     goal: str | tuple[float, float] = target.node if target.node is not None else target_xy  # type: ignore[assignment]
     if target.node is not None and target.node not in stored.graph.nodes:
         raise NotFound(f"node {target.node!r} is not in the path graph of venue {venue_id}")
@@ -238,11 +244,19 @@ def plan_route(
     return route, resolved
 
 
+def _inside(venue: VenueSnapshot, x_m: float, y_m: float) -> bool:
+    """Whether (x, y) lies on the venue's floor (edges included): the rule of :func:`led_inside_venue`."""
+    tol = BOX_TOLERANCE_M
+    return -tol <= x_m <= venue.size_x_m + tol and -tol <= y_m <= venue.size_y_m + tol
+
+
 def _resolve_target(
-    session: Session, venue: models.Venue, target: RouteTarget
+    venue: VenueSnapshot, target: RouteTarget
 ) -> tuple[tuple[float, float] | None, dict[str, Any]]:
     if target.led_id is not None:
-        led = get_or_404(session, models.Led, target.led_id, what="LED", venue_id=venue.id)
+        led = next((l for l in venue.leds if l.id == target.led_id), None)
+        if led is None:
+            raise not_found(models.Led, target.led_id, what="LED", venue_id=venue.id)
         return (led.x_m, led.y_m), {"kind": "led", "led_id": led.id, "x_m": led.x_m, "y_m": led.y_m}
     if target.beacon is not None:
         scheme, value = target.beacon
@@ -254,6 +268,6 @@ def _resolve_target(
         return None, {"kind": "node", "node": target.node}
     assert target.point is not None
     x, y = target.point
-    if not led_inside_venue(venue, x, y, 0.0):
+    if not _inside(venue, x, y):
         raise InvalidInput(f"the target ({x}, {y}) m lies outside venue {venue.id}")
     return (x, y), {"kind": "point", "x_m": x, "y_m": y}

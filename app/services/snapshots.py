@@ -4,19 +4,21 @@ A fix use case reads what it needs (venue, LED map, camera profile) in one short
 freezes it into a :class:`~app.algorithms.venue.VenueSnapshot`, ends the transaction — so no database
 connection is held during the CPU work — and only then runs the pipeline.
 
-:class:`VenueSnapshotCache` keeps each worker's snapshots: a fix reads only the venue's
-``(map_version, updated_at)`` pair (one primary-key read) and rebuilds the snapshot only when it changed.
-``map_version`` changes with every LED or path-graph write and ``updated_at`` with every change of the
-venue's own fields (size, azimuth, accuracy settings), so a cached snapshot is never older than the
-database, in any worker, without any message between workers.
+:class:`VenueSnapshotCache` keeps each worker's snapshots. At most once per check interval a fix
+reads the venue's ``(map_version, updated_at)`` pair (one primary-key read), and the snapshot is rebuilt
+only when it changed: ``map_version`` changes with every LED or path-graph write and ``updated_at`` with
+every change of the venue's own fields (size, azimuth, accuracy settings). Between checks no query is
+made at all; map writes through the API evict the venue in every worker (see the class).
 """
 
 from __future__ import annotations
 
 import threading
+import time
 from collections import OrderedDict
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from datetime import datetime
 
 from sqlalchemy import select
@@ -61,38 +63,73 @@ def load_venue_snapshot(session: Session, venue_id: int) -> VenueSnapshot:
 class VenueSnapshotCache:
     """Frozen venue snapshots per venue, keyed by the venue's ``(map_version, updated_at)`` (thread-safe).
 
-    Holds at most ``max_venues`` venues (least recently used dropped first).
+    A snapshot checked against the database less than ``check_interval_s`` ago is used without asking
+    again; :meth:`evict` drops one at once (the API does on every map write in this worker, and, through
+    the broker's control channel, in every other). So a fix sees a map write made through any worker at
+    once with a shared broker, and within ``check_interval_s`` in any case. ``check_interval_s`` = 0 asks
+    the database on every load. Holds at most ``max_venues`` venues (least recently used dropped first).
     """
 
-    def __init__(self, max_venues: int = 256) -> None:
+    def __init__(
+        self,
+        check_interval_s: float = 0.0,
+        *,
+        max_venues: int = 256,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.check_interval_s = float(check_interval_s)
         self.max_venues = max_venues
-        self._entries: OrderedDict[int, tuple[tuple[int, datetime], VenueSnapshot]] = OrderedDict()
+        self._clock = clock
+        self._entries: OrderedDict[int, _CachedSnapshot] = OrderedDict()
         self._lock = threading.Lock()
         self.hits = 0
         self.misses = 0
 
     def load(self, session: Session, venue_id: int) -> VenueSnapshot:
         """The venue's snapshot as stored now (NotFound when the venue does not exist)."""
+        return self.load_with_stamp(session, venue_id)[0]
+
+    def load_with_stamp(self, session: Session, venue_id: int) -> tuple[VenueSnapshot, tuple[int, datetime]]:
+        """The snapshot and the ``(map_version, updated_at)`` it was read at."""
+        now = self._clock()
+        with self._lock:
+            entry = self._entries.get(venue_id)
+            if entry is not None and now - entry.checked_at < self.check_interval_s:
+                self._entries.move_to_end(venue_id)
+                self.hits += 1
+                return entry.snapshot, entry.stamp
         stamp = session.execute(
             select(Venue.map_version, Venue.updated_at).where(Venue.id == venue_id)
         ).one_or_none()
-        if stamp is not None:
+        if stamp is not None and entry is not None and entry.stamp == tuple(stamp):
             with self._lock:
-                entry = self._entries.get(venue_id)
-                if entry is not None and entry[0] == tuple(stamp):
-                    self._entries.move_to_end(venue_id)
-                    self.hits += 1
-                    return entry[1]
+                self._entries[venue_id] = _CachedSnapshot(entry.stamp, entry.snapshot, now)
+                self._entries.move_to_end(venue_id)
+                self.hits += 1
+            return entry.snapshot, entry.stamp
         venue, leds = get_led_map(session, venue_id)  # NotFound for a venue that does not exist
         snapshot = snapshot_from_rows(venue, leds)
+        read_at = (venue.map_version, venue.updated_at)  # the version the full read saw (maybe newer)
         with self._lock:
             self.misses += 1
-            # stored under the version the full read saw (it may be newer than the stamp)
-            self._entries[venue_id] = ((venue.map_version, venue.updated_at), snapshot)
+            self._entries[venue_id] = _CachedSnapshot(read_at, snapshot, now)
             self._entries.move_to_end(venue_id)
             while len(self._entries) > self.max_venues:
                 self._entries.popitem(last=False)
-        return snapshot
+        return snapshot, read_at
+
+    def evict(self, venue_id: int) -> None:
+        """Forget a venue (its map or record changed): the next load reads it again."""
+        with self._lock:
+            self._entries.pop(venue_id, None)
+
+
+@dataclass(frozen=True)
+class _CachedSnapshot:
+    stamp: tuple[int, datetime]
+    snapshot: VenueSnapshot
+    #: monotonic time of the last check against the database
+    checked_at: float
 
 
 def load_snapshot(session: Session, venue_id: int, cache: VenueSnapshotCache | None) -> VenueSnapshot:

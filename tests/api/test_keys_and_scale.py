@@ -232,8 +232,8 @@ def test_the_venue_snapshot_is_reused_until_the_map_changes(
         statements.clear()
         again = client.post(url, json=body, headers=keys.device)
         assert again.json()["position"] == first.json()["position"]
-        assert not any("FROM led" in s for s in statements)  # … the second only the venue's version
-        assert sum("FROM venue" in s for s in statements) == 1
+        # … the second none at all: the snapshot was checked less than VLP_VENUE_CACHE_CHECK_S (1 s) ago
+        assert not any("FROM led" in s or "FROM venue" in s for s in statements)
         # move LED 1 by 20 cm: the next fix reads the new map (and so lands elsewhere)
         led = room_c["leds"][0]
         moved = {k: led[k] for k in ("x_m", "y_m", "z_m")} | {"x_m": led["x_m"] + 0.2}
@@ -247,6 +247,40 @@ def test_the_venue_snapshot_is_reused_until_the_map_changes(
         assert after["position"] != first.json()["position"]
     finally:
         event.remove(engine, "before_cursor_execute", record)
+
+
+def test_without_the_check_interval_each_fix_reads_only_the_venues_version(
+    settings: Settings, keys: Keys, database: Any
+) -> None:
+    """A map written behind the API's back (here: the service directly) is seen by the next check."""
+    with TestClient(create_app(settings.model_copy(update={"venue_cache_check_s": 0.0}))) as client:
+        with session_scope(make_session_factory(database.engine)) as session:
+            load_demo(session, make_keys=False)
+        venue = next(
+            v
+            for v in client.get("/v1/venues", headers=keys.viewer).json()["items"]
+            if v["name"] == "Paper C room"
+        )
+        room = {"leds": client.get(f"/v1/venues/{venue['id']}/leds", headers=keys.viewer).json()["leds"]}
+        url, body = f"/v1/venues/{venue['id']}/fixes/pd", _pd_body(room, (1.0, 2.0, 0.75))
+        statements: list[str] = []
+        engine = client.app.state.engine  # type: ignore[attr-defined]
+        event.listen(engine, "before_cursor_execute", lambda *a: statements.append(a[2]))
+        first = client.post(url, json=body, headers=keys.device).json()
+        statements.clear()
+        assert client.post(url, json=body, headers=keys.device).json()["position"] == first["position"]
+        assert sum("FROM venue" in s for s in statements) == 1 and not any(
+            "FROM led" in s for s in statements
+        )
+        with session_scope(make_session_factory(database.engine)) as session:
+            from app.services import leds as led_service
+
+            led_service.update_led(
+                session, venue["id"], room["leds"][0]["id"], {"x_m": room["leds"][0]["x_m"] + 0.2}
+            )
+        statements.clear()
+        moved = client.post(url, json=body, headers=keys.device).json()
+        assert any("FROM led" in s for s in statements) and moved["position"] != first["position"]
 
 
 def test_a_route_reuses_the_validated_graph_until_it_changes(client: TestClient, keys: Keys) -> None:

@@ -98,7 +98,8 @@ class Server:
 def _start(database_url: str, workers: int, log: Path) -> Server:
     port = _free_port()
     env = {**os.environ, "VLP_DATABASE_URL": database_url, "VLP_BROKER_URL": REDIS_URL,
-           "VLP_LOG_LEVEL": "WARNING", "VLP_API_KEY_CACHE_TTL_S": "300"}  # fmt: skip
+           "VLP_LOG_LEVEL": "WARNING", "VLP_API_KEY_CACHE_TTL_S": "300",
+           "VLP_VENUE_CACHE_CHECK_S": "300"}  # fmt: skip
     env.pop("PROMETHEUS_MULTIPROC_DIR", None)
     process = subprocess.Popen(
         [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--workers", str(workers)],
@@ -223,6 +224,32 @@ def test_a_key_revoked_on_one_server_is_refused_by_the_other_at_once(topology: d
             break
         time.sleep(0.05)
     assert set(statuses) == {401}, statuses
+
+
+def test_a_map_written_on_one_server_is_used_by_the_other_at_once(topology: dict[str, Any]) -> None:
+    """B caches the LED map for 300 s; an LED moved through A reaches B's next fix through Redis."""
+    a, b, keys = topology["a"], topology["b"], topology["keys"]
+    venues = httpx.get(f"{a.url}/v1/venues", headers=_headers(keys["viewer"])).json()["items"]
+    room = next(v for v in venues if v["name"] == "Paper C room")
+    leds = httpx.get(f"{a.url}/v1/venues/{room['id']}/leds", headers=_headers(keys["viewer"])).json()["leds"]
+    url, body = f"{b.url}/v1/venues/{room['id']}/fixes/pd", _pd_fix_body(leds, "map-watcher")
+    before = httpx.post(url, json=body, headers=_headers(keys["device"])).json()["position"]
+    led = leds[0]
+    patch = httpx.patch(
+        f"{a.url}/v1/venues/{room['id']}/leds/{led['id']}", json={"x_m": led["x_m"] + 0.2},
+        headers={**_headers(keys["admin"]), "If-Match": "*"},
+    )  # fmt: skip
+    assert patch.status_code == 200, patch.text
+    try:
+        deadline, after = time.monotonic() + 1.0, before
+        while after == before and time.monotonic() < deadline:
+            after = httpx.post(url, json=body, headers=_headers(keys["device"])).json()["position"]
+        assert after != before  # B solved on the moved LED within a second, not after its 300 s
+    finally:
+        httpx.patch(
+            f"{a.url}/v1/venues/{room['id']}/leds/{led['id']}", json={"x_m": led["x_m"]},
+            headers={**_headers(keys["admin"]), "If-Match": "*"},
+        )  # fmt: skip
 
 
 def test_metrics_of_a_two_worker_server_sum_its_workers(topology: dict[str, Any]) -> None:

@@ -13,7 +13,7 @@ from app.algorithms.camera.pipeline import CameraSpec, ImuReading, StatedAccurac
 from app.algorithms.fix import Fix
 from app.algorithms.photodiode.channel import Receiver
 from app.algorithms.photodiode.pipeline import PdOptions, SampleStream
-from app.api.auth_gate import heavy_work
+from app.api.auth_gate import heavy_work, keeps_map
 from app.api.deps import DbId, DeviceKey, SessionDep, SettingsDep
 from app.api.schemas.camera_fixes import CameraFixRequest
 from app.api.schemas.fixes import FixRead
@@ -38,6 +38,7 @@ router = APIRouter(prefix="/venues/{venue_id:id}/fixes", tags=["fixes"])
     ),
 )
 @heavy_work
+@keeps_map
 def camera_fix(
     http_request: Request,
     venue_id: DbId,
@@ -122,6 +123,7 @@ def camera_params_from(request: CameraFixRequest) -> camera_fixes.CameraFixParam
     ),
 )
 @heavy_work
+@keeps_map
 def stereo_fix(
     http_request: Request,
     venue_id: DbId,
@@ -152,6 +154,7 @@ def stereo_fix(
     summary="Fix from photodiode powers (or a raw CDMA sample stream)",
     description="Too few usable LEDs or an ambiguous geometry is a 200 with `position: null` and the reason.",
 )
+@keeps_map
 def pd_fix(
     request: Request, venue_id: DbId, body: PdFixRequest, session: SessionDep, _key: DeviceKey
 ) -> FixRead:

@@ -37,7 +37,7 @@ from pydantic import ValidationError
 from starlette.datastructures import Headers
 
 from app.algorithms.fix import Fix
-from app.api.auth_gate import admit, presented_key
+from app.api.auth_gate import admit, keeps_map, presented_key
 from app.api.deps import DbId, DeviceKey, ViewerKey
 from app.api.problems import status_for
 from app.api.routes.fixes import camera_params_from, pd_params_from, stereo_params_from
@@ -159,6 +159,7 @@ def venue_devices(request: Request, venue_id: DbId, _key: ViewerKey) -> DevicesR
     response_model=TrackResponse,
     summary="Smooth a trajectory of fixes (forward Kalman filter + RTS smoother)",
 )
+@keeps_map
 def smooth_track(request: Request, venue_id: DbId, body: TrackRequest, _key: DeviceKey) -> TrackResponse:
     _require_venue(request, venue_id)
     points = [

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Response, status
+from fastapi import APIRouter, Request, Response, status
 
+from app.api.auth_gate import keeps_map
 from app.api.deps import AdminKey, DbId, SessionDep, ViewerKey
 from app.api.http_semantics import ConditionsDep, add_head_routes, map_etag
 from app.api.schemas.leds import beacon_key
@@ -96,7 +97,10 @@ def generate_paths(
     summary="Route from a point or fix to an LED, node or point",
     description="An unreachable target is a 200 with success=false and the reason; a start outside the venue is 422.",
 )
-def plan_route(venue_id: DbId, body: RouteRequest, session: SessionDep, _key: ViewerKey) -> RouteRead:
+@keeps_map
+def plan_route(
+    request: Request, venue_id: DbId, body: RouteRequest, session: SessionDep, _key: ViewerKey
+) -> RouteRead:
     if body.start is not None:
         start = (body.start.x_m, body.start.y_m)
     else:
@@ -108,7 +112,14 @@ def plan_route(venue_id: DbId, body: RouteRequest, session: SessionDep, _key: Vi
         node=body.to.node,
         point=None if body.to.point is None else (body.to.point.x_m, body.to.point.y_m),
     )
-    route, resolved = navigation.plan_route(session, venue_id, start, target, body.planner)
+    route, resolved = navigation.plan_route(
+        session,
+        venue_id,
+        start,
+        target,
+        body.planner,
+        snapshots=getattr(request.app.state, "snapshots", None),
+    )
     return RouteRead(
         success=route.success,
         planner=route.planner,
