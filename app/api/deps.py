@@ -28,14 +28,15 @@ async def get_session(request: Request) -> AsyncIterator[Session]:
     """One session per request; services commit, anything left uncommitted is rolled back on close.
 
     Creating a session connects nothing (it connects on first use, in the endpoint's thread). Closing one
-    that still holds a transaction rolls it back over the connection, so that close runs in a worker
-    thread; closing an idle one (the services end their transactions) is bookkeeping, done here.
+    that still holds a transaction rolls it back: over the network for PostgreSQL, so that close runs in a
+    worker thread; a SQLite rollback (a local file's lock released) and closing an idle session (the
+    services end their transactions) are done here.
     """
     session: Session = request.app.state.session_factory()
     try:
         yield session
     finally:
-        if session.in_transaction():
+        if session.in_transaction() and not request.app.state.settings.is_sqlite:
             await anyio.to_thread.run_sync(session.close)
         else:
             session.close()

@@ -14,8 +14,10 @@ URL is given), on fixtures built in-process before it starts:
 1. **In-process limit** — each pure pipeline timed on the same inputs in this process, one OpenCV/BLAS
    thread (as a worker runs it): PD ``locate_from_powers``, camera ``decode_frame`` (``cv2.imdecode``) +
    ``locate_from_frame``, route ``plan_graph`` on the built ``GraphIndex``. With the median time per call
-   t, N workers can serve at most min(N, cores) / t requests per second; the HTTP ratio is the measured
-   rate over that limit.
+   t, N workers can serve at most min(N, cores) / t requests per second. This machine's speed drifts
+   (its CPU is shared: the same PD pipeline took 0.6 ms in one run and 2 ms an hour later), so each
+   throughput cell's ratio is taken against the limit re-measured right after that cell, with the server
+   idle (64 PD or route calls, 5 camera calls): req/s ÷ that limit.
 2. **Throughput** — per worker count and concurrency: ``wrk --latency`` (one thread, keep-alive) for a
    warm-up, then the measured run: requests per second, p50/p99 latency, the share of 2xx answers, and
    how the kernel split the connections over the workers (they share one listening socket; a kept-alive
@@ -142,7 +144,7 @@ def run(config: HttpBenchConfig, out: Path, workdir: Path) -> dict[str, Any]:
             for endpoint in ENDPOINTS:
                 for concurrency in config.concurrency:
                     cell = bench_cell(config, server, fixtures, endpoint, concurrency, workdir, use_wrk)
-                    cell.update(_against_limit(cell, result["in_process"][endpoint]))
+                    cell.update(_against_limit(cell, cell_limit(fixtures, endpoint, workers)))
                     cells.append(cell)
     result["cells"] = cells
     print(render_cells(result))
@@ -378,34 +380,55 @@ def _camera_fix_over_http(server: Server, fixtures: Fixtures) -> dict[str, Any]:
 # --- 1. in-process limit ------------------------------------------------------------------------------
 
 
+def _runner(name: str) -> Callable[[Any], object]:
+    runners: dict[str, Callable[[Any], object]] = {
+        "pd": _pd_call,
+        "camera": _camera_call,
+        "route": _route_call,
+    }
+    return runners[name]
+
+
+def time_pipeline(fixtures: Fixtures, name: str, n: int) -> dict[str, Any]:
+    """Summary (ms) of ``n`` in-process calls of one pipeline, after one untimed call."""
+    runner, calls = _runner(name), fixtures.calls[name]
+    runner(calls[0])  # first-call costs (imports, caches) are not the steady state
+    times_ms = []
+    for k in range(n):
+        start = time.perf_counter()
+        runner(calls[k % len(calls)])
+        times_ms.append((time.perf_counter() - start) * 1000.0)
+    return summarize(times_ms)
+
+
 def bench_in_process(config: HttpBenchConfig, fixtures: Fixtures) -> dict[str, Any]:
     """Median time per call of each pure pipeline on the bodies' inputs, one compute thread (docstring, 1)."""
     from app.main import limit_compute_threads
 
     limit_compute_threads(1)
-    runners: dict[str, tuple[Callable[[Any], object], int]] = {
-        "pd": (_pd_call, config.pd_calls),
-        "camera": (_camera_call, config.camera_calls),
-        "route": (_route_call, config.route_calls),
-    }
+    counts = {"pd": config.pd_calls, "camera": config.camera_calls, "route": config.route_calls}
     cores = os.cpu_count() or 1
     worker_counts = sorted({*config.workers, config.storm_workers})
     section: dict[str, Any] = {}
-    for name, (runner, n) in runners.items():
-        calls = fixtures.calls[name]
-        runner(calls[0])  # first-call costs (imports, caches) are not the steady state
-        times_ms = []
-        for k in range(n):
-            start = time.perf_counter()
-            runner(calls[k % len(calls)])
-            times_ms.append((time.perf_counter() - start) * 1000.0)
-        ms = summarize(times_ms)
-        median_s = float(ms["median"]) / 1000.0  # type: ignore[arg-type]
+    for name, n in counts.items():
+        ms = time_pipeline(fixtures, name, n)
+        median_s = float(ms["median"]) / 1000.0
         section[name] = {
             "calls": n, "ms": ms,
             "limit_req_s": {str(w): min(w, cores) / median_s for w in worker_counts},
         }  # fmt: skip
     return section
+
+
+#: in-process calls timed right after each HTTP cell, for the cell's own limit (this machine's speed drifts)
+CELL_CALLS = {"pd": 64, "camera": 5, "route": 64}
+
+
+def cell_limit(fixtures: Fixtures, endpoint: str, workers: int) -> dict[str, Any]:
+    """The in-process limit re-measured right after a cell (server idle), and so at the cell's machine speed."""
+    ms = time_pipeline(fixtures, endpoint, CELL_CALLS[endpoint])
+    median_s = float(ms["median"]) / 1000.0
+    return {"median_ms": ms["median"], "limit_req_s": min(workers, os.cpu_count() or 1) / median_s}
 
 
 def _pd_call(call: tuple[Any, Any]) -> Fix:
@@ -437,10 +460,10 @@ def _route_call(call: tuple[Any, tuple[float, float], tuple[float, float], float
     return plan_graph(index, start, goal, y_axis_azimuth_deg=azimuth)
 
 
-def _against_limit(cell: dict[str, Any], in_process: dict[str, Any]) -> dict[str, Any]:
-    limit = in_process["limit_req_s"].get(str(cell["workers"]))
-    ratio = cell["req_s"] / limit if limit and cell["req_s"] is not None else None
-    return {"limit_req_s": limit, "ratio": ratio}
+def _against_limit(cell: dict[str, Any], limit: dict[str, Any]) -> dict[str, Any]:
+    """The cell's ratio to the in-process limit measured right after it (:func:`cell_limit`)."""
+    ratio = cell["req_s"] / limit["limit_req_s"] if cell["req_s"] is not None else None
+    return {"limit_req_s": limit["limit_req_s"], "limit_median_ms": limit["median_ms"], "ratio": ratio}
 
 
 # --- the server -----------------------------------------------------------------------------------
@@ -832,7 +855,7 @@ def render_cells(result: dict[str, Any]) -> str:
     return table(
         f"HTTP throughput ({result['database']}; client {client['name']}{threads}, on the same cores as the "
         "server; connections per worker: the kernel's split of the keep-alive connections, sampled mid-run; "
-        "ratio = req/s ÷ in-process limit at the same worker count)",
+        "ratio = req/s ÷ the in-process limit at the same worker count, re-measured right after the cell)",
         ["endpoint", "workers", "concurrency", "requests", "req/s", "p50 ms", "p99 ms", "2xx", "socket errors",
          "connections per worker", "limit req/s", "ratio"],
         rows,

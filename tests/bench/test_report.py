@@ -11,7 +11,17 @@ from app.cli import app
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "docs" / "benchmarks"
-REGIONS = ["machine", "camera", "camera-decode-large", "pd", "stereo", "stream", "provision", "navigation"]
+REGIONS = [
+    "machine",
+    "camera",
+    "camera-decode-large",
+    "pd",
+    "stereo",
+    "stream",
+    "http",
+    "provision",
+    "navigation",
+]
 
 
 def test_readme_tables_match_the_committed_benchmark_json() -> None:

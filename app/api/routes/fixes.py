@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from collections.abc import Callable
+from typing import Annotated, TypeVar
 
+import anyio.to_thread
 from fastapi import APIRouter, File, Form, Request, UploadFile
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
@@ -24,6 +26,7 @@ from app.services.snapshots import VenueSnapshotCache
 
 #: ``{venue_id:id}`` matches digits only, as on every venue route: a non-numeric venue id is 404
 router = APIRouter(prefix="/venues/{venue_id:id}/fixes", tags=["fixes"])
+T = TypeVar("T")
 
 
 @router.post(
@@ -39,7 +42,7 @@ router = APIRouter(prefix="/venues/{venue_id:id}/fixes", tags=["fixes"])
 )
 @heavy_work
 @keeps_map
-def camera_fix(
+async def camera_fix(
     http_request: Request,
     venue_id: DbId,
     session: SessionDep,
@@ -59,13 +62,16 @@ def camera_fix(
         raise RequestValidationError(
             [{**e, "loc": ("body", "params", *e["loc"])} for e in error.errors(include_url=False)]
         ) from error
-    frame_bytes = frame.file.read()
-    fix = camera_fixes.locate_from_upload(
-        session, venue_id, frame_bytes, camera_params_from(request), max_pixels=settings.max_image_pixels,
-        snapshots=snapshot_cache(http_request),
-    )  # fmt: skip
-    publish_fix(http_request, venue_id, fix)
-    return FixRead.from_fix(fix)
+
+    def solve() -> FixRead:
+        fix = camera_fixes.locate_from_upload(
+            session, venue_id, frame.file.read(), camera_params_from(request),
+            max_pixels=settings.max_image_pixels, snapshots=snapshot_cache(http_request),
+        )  # fmt: skip
+        publish_fix(http_request, venue_id, fix)
+        return FixRead.from_fix(fix)
+
+    return await off_the_loop(solve)
 
 
 def stereo_params_from(request: StereoFixRequest) -> stereo_fixes.StereoFixParams:
@@ -124,7 +130,7 @@ def camera_params_from(request: CameraFixRequest) -> camera_fixes.CameraFixParam
 )
 @heavy_work
 @keeps_map
-def stereo_fix(
+async def stereo_fix(
     http_request: Request,
     venue_id: DbId,
     session: SessionDep,
@@ -140,12 +146,16 @@ def stereo_fix(
         raise RequestValidationError(
             [{**e, "loc": ("body", "params", *e["loc"])} for e in error.errors(include_url=False)]
         ) from error
-    fix = stereo_fixes.locate_from_pair(
-        session, venue_id, left.file.read(), right.file.read(), stereo_params_from(request),
-        max_pixels=settings.max_image_pixels, snapshots=snapshot_cache(http_request),
-    )  # fmt: skip
-    publish_fix(http_request, venue_id, fix)
-    return FixRead.from_fix(fix)
+
+    def solve() -> FixRead:
+        fix = stereo_fixes.locate_from_pair(
+            session, venue_id, left.file.read(), right.file.read(), stereo_params_from(request),
+            max_pixels=settings.max_image_pixels, snapshots=snapshot_cache(http_request),
+        )  # fmt: skip
+        publish_fix(http_request, venue_id, fix)
+        return FixRead.from_fix(fix)
+
+    return await off_the_loop(solve)
 
 
 @router.post(
@@ -155,12 +165,17 @@ def stereo_fix(
     description="Too few usable LEDs or an ambiguous geometry is a 200 with `position: null` and the reason.",
 )
 @keeps_map
-def pd_fix(
+async def pd_fix(
     request: Request, venue_id: DbId, body: PdFixRequest, session: SessionDep, _key: DeviceKey
 ) -> FixRead:
-    fix = pd_fixes.locate_from_pd(session, venue_id, pd_params_from(body), snapshots=snapshot_cache(request))
-    publish_fix(request, venue_id, fix)
-    return FixRead.from_fix(fix)
+    def solve() -> FixRead:
+        fix = pd_fixes.locate_from_pd(
+            session, venue_id, pd_params_from(body), snapshots=snapshot_cache(request)
+        )
+        publish_fix(request, venue_id, fix)
+        return FixRead.from_fix(fix)
+
+    return await off_the_loop(solve)
 
 
 def pd_params_from(body: PdFixRequest, device_id: str | None = None) -> pd_fixes.PdFixParams:
@@ -187,6 +202,15 @@ def pd_params_from(body: PdFixRequest, device_id: str | None = None) -> pd_fixes
         readings=readings, stream=stream, options=options, device_id=device_id or body.device_id,
         timestamp=body.timestamp,
     )  # fmt: skip
+
+
+async def off_the_loop(work: Callable[[], T]) -> T:
+    """Run a fix's whole service call (database reads, decode, solve, publish) in one worker thread.
+
+    The fix endpoints are ``async`` and hand their work over here themselves: a sync endpoint costs
+    FastAPI a second thread hop, to validate the returned model in the pool.
+    """
+    return await anyio.to_thread.run_sync(work)
 
 
 def snapshot_cache(request: Request) -> VenueSnapshotCache | None:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import anyio.to_thread
 from fastapi import APIRouter, Request, Response, status
+from sqlalchemy.orm import Session
 
 from app.api.auth_gate import keeps_map
 from app.api.deps import AdminKey, DbId, SessionDep, ViewerKey
@@ -98,9 +100,14 @@ def generate_paths(
     description="An unreachable target is a 200 with success=false and the reason; a start outside the venue is 422.",
 )
 @keeps_map
-def plan_route(
+async def plan_route(
     request: Request, venue_id: DbId, body: RouteRequest, session: SessionDep, _key: ViewerKey
 ) -> RouteRead:
+    # async, with the planning handed to one worker thread: a sync endpoint costs a second thread hop
+    return await anyio.to_thread.run_sync(_plan_route, request, venue_id, body, session)
+
+
+def _plan_route(request: Request, venue_id: int, body: RouteRequest, session: Session) -> RouteRead:
     if body.start is not None:
         start = (body.start.x_m, body.start.y_m)
     else:
