@@ -71,6 +71,12 @@ class Settings(BaseSettings):
     database_pool_timeout_s: float = Field(
         2.0, gt=0, le=60, description="Wait at most this long for a free pooled connection (s)."
     )
+    database_pool_size: int = Field(
+        10, ge=1, le=200, description="Connections each worker keeps open to the database."
+    )
+    database_max_overflow: int = Field(
+        20, ge=0, le=500, description="Extra connections a worker opens (and closes again) under a burst."
+    )
     sqlite_busy_timeout_s: float = Field(
         2.0, gt=0, le=600, description="SQLite busy timeout: wait this long for another writer's lock (s)."
     )

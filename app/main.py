@@ -56,6 +56,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             settings.database_url,
             echo=settings.database_echo,
             timeouts=DatabaseTimeouts.from_settings(settings),
+            pool_size=settings.database_pool_size,
+            max_overflow=settings.database_max_overflow,
         )
         app.state.engine = engine
         app.state.session_factory = make_session_factory(engine)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import logging
+import random
 import re
 import time
 import uuid
@@ -43,6 +44,16 @@ error_logger = logging.getLogger("app.api")
 _REQUEST_ID_PATTERN = re.compile(r"^[\w.\-]{1,128}$")
 
 
+def _new_request_id() -> str:
+    """A random 128-bit id as 32 hex digits (a version-4 UUID's form).
+
+    From Python's PRNG, not ``uuid.uuid4()``: an id names a request in logs, it guards nothing, and
+    ``uuid4`` asks the kernel for randomness on every call, which on this machine kind cost 7 % of a
+    photodiode fix's server time.
+    """
+    return uuid.UUID(int=random.getrandbits(128), version=4).hex
+
+
 class RequestContextMiddleware:
     """Give every request an id (the client's ``X-Request-ID`` if sane), echo it, log the request."""
 
@@ -54,7 +65,7 @@ class RequestContextMiddleware:
             await self.app(scope, receive, send)
             return
         incoming = _header(scope, b"x-request-id")
-        request_id = incoming if incoming and _REQUEST_ID_PATTERN.match(incoming) else uuid.uuid4().hex
+        request_id = incoming if incoming and _REQUEST_ID_PATTERN.match(incoming) else _new_request_id()
         token = request_id_var.set(request_id)
         started = time.perf_counter()
         status_holder = {"status": 0}

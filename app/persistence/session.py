@@ -121,7 +121,21 @@ def engine_timeouts(engine: Engine) -> DatabaseTimeouts | None:
     return _TIMEOUTS_BY_ENGINE.get(engine)
 
 
-def make_engine(database_url: str, *, echo: bool = False, timeouts: DatabaseTimeouts | None = None) -> Engine:
+#: connections a pool keeps open, and how many more it opens (and closes again) under bursts. Five (the
+#: SQLAlchemy default) is below a worker's request concurrency: with 8 clients every request beyond the
+#: fifth opened and closed a connection of its own (for SQLite re-running its PRAGMAs).
+DEFAULT_POOL_SIZE = 10
+DEFAULT_MAX_OVERFLOW = 20
+
+
+def make_engine(
+    database_url: str,
+    *,
+    echo: bool = False,
+    timeouts: DatabaseTimeouts | None = None,
+    pool_size: int = DEFAULT_POOL_SIZE,
+    max_overflow: int = DEFAULT_MAX_OVERFLOW,
+) -> Engine:
     """Create an engine whose every wait on the database is bounded by ``timeouts``.
 
     On SQLite also turn on foreign keys (for cascades) and WAL journaling (readers never wait for a
@@ -138,7 +152,7 @@ def make_engine(database_url: str, *, echo: bool = False, timeouts: DatabaseTime
     if is_sqlite:
         kwargs["connect_args"] = {"check_same_thread": False, "timeout": timeouts.sqlite_busy_s}
         if not in_memory:  # in-memory databases use a single-connection pool that has no timeout
-            kwargs["pool_timeout"] = timeouts.pool_s
+            kwargs.update(pool_timeout=timeouts.pool_s, pool_size=pool_size, max_overflow=max_overflow)
     else:
         connect_args: dict[str, Any] = {}
         if "connect_timeout" not in url.query:
@@ -153,7 +167,10 @@ def make_engine(database_url: str, *, echo: bool = False, timeouts: DatabaseTime
         # connect_args override the URL's query (which ``engine.url`` keeps as given); later -c settings
         # win, so the URL's own options come last
         connect_args["options"] = f"{server_options} {url_options}" if url_options else server_options
-        kwargs.update(connect_args=connect_args, pool_pre_ping=True, pool_timeout=timeouts.pool_s)
+        kwargs.update(
+            connect_args=connect_args, pool_pre_ping=True, pool_timeout=timeouts.pool_s, pool_size=pool_size,
+            max_overflow=max_overflow,
+        )  # fmt: skip
     engine = create_engine(url, **kwargs)
     _TIMEOUTS_BY_ENGINE[engine] = timeouts
     if is_sqlite:
