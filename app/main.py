@@ -22,7 +22,7 @@ from app.api.auth_gate import VENUE_CHANGED, AuthGateMiddleware, HeavySlots
 from app.api.middleware import BodyDeadlineMiddleware, BodySizeLimitMiddleware, RequestContextMiddleware
 from app.api.openapi import install_openapi
 from app.api.problems import install_problem_handlers
-from app.api.router import install_api_routes, install_routes
+from app.api.router import API_PREFIX, feature_routers, install_routes
 from app.api.routes import health
 from app.config import Settings, get_settings
 from app.observability import configure_logging
@@ -100,7 +100,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     install_problem_handlers(app)
     install_routes(app, (health.router, dashboard.router))
-    install_api_routes(app)
+    install_routes(app, feature_routers(), API_PREFIX)
     # Middleware run outside-in in reverse order of adding: request id and access log; CORS (answers
     # preflights, adds its headers to every answer below it, refusals included); the auth gate (401/403
     # from the headers alone, before any body byte); the body deadline; the body size limit.

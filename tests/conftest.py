@@ -8,7 +8,6 @@ own (created and dropped by the session), so they never touch other data in that
 from __future__ import annotations
 
 import shutil
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -22,9 +21,8 @@ from app.persistence import migrate
 from app.persistence.base import Base
 from app.persistence.session import make_engine, make_session_factory, session_scope
 from app.services import api_keys
-from tests.helpers.database import POSTGRES_URL, Database, Keys, postgres_schema_url
-
-BACKENDS = ["sqlite"] + (["postgresql"] if POSTGRES_URL else [])
+from tests.helpers.backends import BACKENDS, POSTGRES_URL, postgres_schema
+from tests.helpers.database import Database, Keys
 
 
 @pytest.fixture(scope="session", params=BACKENDS)
@@ -40,22 +38,13 @@ def database_template(
         engine.dispose()
         yield Database("sqlite", url, engine)
         return
-    assert POSTGRES_URL is not None
-    url_settings = Settings(database_url=POSTGRES_URL)
-    admin_engine = make_engine(url_settings.database_url)
-    schema = f"vlp_test_{uuid.uuid4().hex[:10]}"
-    with admin_engine.begin() as connection:
-        connection.execute(text(f'CREATE SCHEMA "{schema}"'))
-    url = postgres_schema_url(url_settings.database_url, schema)
-    engine = make_engine(url)
-    migrate.upgrade(engine)
-    try:
-        yield Database("postgresql", url, engine)
-    finally:
-        engine.dispose()
-        with admin_engine.begin() as connection:
-            connection.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
-        admin_engine.dispose()
+    with postgres_schema("vlp_test") as url:
+        engine = make_engine(url)
+        migrate.upgrade(engine)
+        try:
+            yield Database("postgresql", url, engine)
+        finally:
+            engine.dispose()
 
 
 @pytest.fixture

@@ -150,22 +150,15 @@ def route_roles(routes: Iterable[BaseRoute]) -> list[RouteRole]:
     return table
 
 
-@dataclass(frozen=True)
-class RouteMatch:
-    """The route serving a request: the role it needs (None: open) and its ``venue_id`` path parameter."""
-
-    role: str | None
-    venue_id: int | None
-    template: str = ""
-    heavy: bool = False
-    keeps_map: bool = False
+#: what :func:`match_route` answers when no route matches: open, no venue, not heavy
+_NO_ROUTE = RouteRole(path_regex=re.compile(r"(?!)"), methods=None, role=None)
 
 
-def match_route(table: list[RouteRole], scope: Scope) -> RouteMatch:
-    """The first route whose path and method both match ``scope``.
+def match_route(table: list[RouteRole], scope: Scope) -> tuple[RouteRole, int | None]:
+    """The first route whose path and method both match ``scope``, and its ``venue_id`` path parameter.
 
-    Role None when the route is open, or when no route fully matches (the app answers 404/405 without
-    reading the body).
+    An open route (role None) when no route fully matches: the app answers 404/405 without reading
+    the body.
     """
     path = scope["path"]
     root_path = scope.get("root_path", "")
@@ -177,13 +170,8 @@ def match_route(table: list[RouteRole], scope: Scope) -> RouteMatch:
         if matched and (route.methods is None or method in route.methods):
             venue = matched.groupdict().get("venue_id")
             venue_id = int(venue) if venue is not None and venue.isdigit() and len(venue) <= 18 else None
-            return RouteMatch(route.role, venue_id, route.template, route.heavy, route.keeps_map)
-    return RouteMatch(None, None)
-
-
-def required_role(table: list[RouteRole], scope: Scope) -> str | None:
-    """The role the route serving ``scope`` needs (:func:`match_route`)."""
-    return match_route(table, scope).role
+            return route, venue_id
+    return _NO_ROUTE, None
 
 
 def _authorize_in_new_session(
@@ -237,14 +225,14 @@ class AuthGateMiddleware:
             await self.app(scope, receive, send)
             return
         application: Starlette = scope["app"]
-        route = match_route(self._table(application), scope)
+        route, venue_id = match_route(self._table(application), scope)
         scope[ROUTE_TEMPLATE] = route.template
         if route.role is not None and application.state.settings.auth_enabled:
             scope[REQUIRED_ROLE] = route.role
             try:
                 grant = await admit(application, presented_key(Headers(scope=scope)), route.role)
-                if route.venue_id is not None:
-                    api_keys.check_venue(grant, route.venue_id)
+                if venue_id is not None:
+                    api_keys.check_venue(grant, venue_id)
                 limiter = getattr(application.state, "rate_limiter", None)
                 if limiter is not None:
                     await limiter.check(grant)
@@ -252,8 +240,8 @@ class AuthGateMiddleware:
                 await _answer_with_app_handler(application, scope, receive, send, error)
                 return
             scope[AUTHENTICATED_KEY] = grant
-        if route.venue_id is not None and not route.keeps_map and scope["method"] not in _READ_METHODS:
-            send = _evicting_on_answer(application, route.venue_id, send)
+        if venue_id is not None and not route.keeps_map and scope["method"] not in _READ_METHODS:
+            send = _evicting_on_answer(application, venue_id, send)
         slots: HeavySlots | None = getattr(application.state, "heavy_slots", None)
         if not route.heavy or slots is None:
             await self.app(scope, receive, send)
@@ -278,18 +266,15 @@ def _evicting_on_answer(application: Starlette, venue_id: int, send: Send) -> Se
     """``send``, which first drops the venue from the snapshot caches when the (possible) write is answered.
 
     Evicted as the response starts — after the write committed, before the client can send its next
-    request — here at once, and in every other worker through the broker's control channel.
+    request — through the broker's control channel: in this worker before the publish returns, in every
+    other one as the message arrives.
     """
 
     async def send_and_evict(message: Message) -> None:
-        if message["type"] == "http.response.start":
-            snapshots = getattr(application.state, "snapshots", None)
-            if snapshots is not None:
-                snapshots.evict(venue_id)
-            broker = getattr(application.state, "broker", None)
-            if broker is not None:  # a Redis publish: off the event loop
-                notice = {"kind": VENUE_CHANGED, "venue_id": venue_id}
-                await anyio.to_thread.run_sync(broker.publish_control, notice)
+        broker = getattr(application.state, "broker", None)
+        if message["type"] == "http.response.start" and broker is not None:  # a Redis publish: off the loop
+            notice = {"kind": VENUE_CHANGED, "venue_id": venue_id}
+            await anyio.to_thread.run_sync(broker.publish_control, notice)
         await send(message)
 
     return send_and_evict
@@ -306,11 +291,9 @@ class HeavySlots:
         self.capacity = capacity
         self.retry_after_s = retry_after_s
         self.in_flight = 0
-        self.refused = 0
 
     def try_acquire(self) -> bool:
         if self.in_flight >= self.capacity:
-            self.refused += 1
             observability.HEAVY_REFUSED.inc()
             return False
         self.in_flight += 1

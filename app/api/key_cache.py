@@ -1,6 +1,12 @@
-"""Telling every worker's key cache that stored keys changed (revoked, or a scoped venue deleted)."""
+"""Telling every worker's key cache that stored keys changed (revoked, or a scoped venue deleted).
+
+Both go through the broker's control channel, whose listener (:func:`app.main._forget_revoked_key`)
+updates this worker's cache before the publish returns and every other worker's as the message arrives.
+"""
 
 from __future__ import annotations
+
+from typing import Any
 
 from fastapi import Request
 
@@ -9,20 +15,16 @@ from app.services import api_keys
 
 
 def forget_revoked_key(request: Request, row: ApiKey) -> None:
-    """Drop a revoked key from this worker's cache at once, and from the others' through the broker."""
-    cache: api_keys.KeyCache | None = getattr(request.app.state, "key_cache", None)
-    if cache is not None:
-        cache.evict(row.key_hash)
-    broker = getattr(request.app.state, "broker", None)
-    if broker is not None:
-        broker.publish_control(api_keys.revocation_message(row))
+    """Every worker drops the revoked key from its cache."""
+    _publish(request, api_keys.revocation_message(row))
 
 
 def forget_cached_keys(request: Request) -> None:
-    """Empty every worker's key cache (after a change that may affect any key, e.g. a venue deleted)."""
-    cache: api_keys.KeyCache | None = getattr(request.app.state, "key_cache", None)
-    if cache is not None:
-        cache.clear()
+    """Every worker empties its key cache (after a change that may affect any key, e.g. a venue deleted)."""
+    _publish(request, {"kind": api_keys.KEYS_CHANGED})
+
+
+def _publish(request: Request, message: dict[str, Any]) -> None:
     broker = getattr(request.app.state, "broker", None)
-    if broker is not None:
-        broker.publish_control({"kind": api_keys.KEYS_CHANGED})
+    if broker is not None:  # an app without its lifespan has no broker, and no key cache either
+        broker.publish_control(message)

@@ -48,14 +48,6 @@ def feature_routers() -> tuple[APIRouter, ...]:
     )  # fmt: skip
 
 
-def build_api_router() -> APIRouter:
-    """The feature routers included under ``/v1`` (FastAPI's own nesting; :func:`install_routes` is flat)."""
-    api = APIRouter(prefix=API_PREFIX)
-    for router in feature_routers():
-        api.include_router(router)
-    return api
-
-
 def prefixed(routes: Iterable[BaseRoute], prefix: str) -> Iterator[BaseRoute]:
     """Copies of ``routes`` whose paths start with ``prefix`` (their regexes and formats recompiled)."""
     for route in routes:
@@ -67,16 +59,7 @@ def prefixed(routes: Iterable[BaseRoute], prefix: str) -> Iterator[BaseRoute]:
         yield moved
 
 
-def install_routes(app: FastAPI, routers: Iterable[APIRouter]) -> None:
-    """Put every route of ``routers`` on ``app``'s router (the app's root, no branch)."""
+def install_routes(app: FastAPI, routers: Iterable[APIRouter], prefix: str = "") -> None:
+    """Put every route of ``routers`` on ``app``'s own router (no branch), under ``prefix``."""
     for router in routers:
-        for route in router.routes:
-            if not isinstance(route, APIRoute | APIWebSocketRoute):
-                raise TypeError(f"cannot mount {route!r} flat: only API and WebSocket routes")
-            app.router.routes.append(route)
-
-
-def install_api_routes(app: FastAPI) -> None:
-    """Every feature route under ``/v1`` on the app's own router."""
-    for router in feature_routers():
-        app.router.routes.extend(prefixed(router.routes, API_PREFIX))
+        app.router.routes.extend(prefixed(router.routes, prefix))

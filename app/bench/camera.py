@@ -44,7 +44,7 @@ from app.algorithms.camera.pipeline import (
     solve_matched,
 )
 from app.bench import camera_realistic
-from app.bench.report import fmt, machine_facts, summarize, table, write_json
+from app.bench.report import finish_run, fmt, machine_facts, summarize, table
 from app.simulation.camera import (
     CameraModel,
     SimOptions,
@@ -433,10 +433,7 @@ def run(
             realistic, np.random.default_rng(realistic.seed)
         )
         print(camera_realistic.render_realistic(result["realistic"]))
-    result["elapsed_s"] = time.perf_counter() - started
-    write_json(out, result)
-    print(f"wrote {out} ({result['elapsed_s']:.0f} s)")
-    return result
+    return finish_run(out, result, started)
 
 
 def render(result: dict[str, Any]) -> str:

@@ -62,7 +62,7 @@ from app.algorithms.fix import Fix
 from app.algorithms.navigation import Route
 from app.bench.camera import _multipart
 from app.bench.navigation import corridor_graph
-from app.bench.report import fmt, machine_facts, summarize, table, write_json
+from app.bench.report import finish_run, fmt, machine_facts, summarize, table
 from app.bench.stream import _measurement_bodies
 from app.simulation.camera import CameraModel, SimOptions, hd_camera, paper_a_front_camera, simulate_frame
 from app.simulation.scenes import paper_a_room, scene_leds
@@ -152,10 +152,7 @@ def run(config: HttpBenchConfig, out: Path, workdir: Path) -> dict[str, Any]:
     print(render_storm(result["storm"]))
     result["targets"] = evaluate_targets(result)
     print(render_targets(result["targets"]))
-    result["elapsed_s"] = time.perf_counter() - started
-    write_json(out, result)
-    print(f"wrote {out} ({result['elapsed_s']:.0f} s)")
-    return result
+    return finish_run(out, result, started)
 
 
 def render(result: dict[str, Any]) -> str:

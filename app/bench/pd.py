@@ -26,7 +26,7 @@ import numpy as np
 from app.algorithms.photodiode.crlb import position_crlb
 from app.algorithms.photodiode.pipeline import run_pd_solver
 from app.bench import pd_realistic
-from app.bench.report import fmt, machine_facts, summarize, table, write_json
+from app.bench.report import finish_run, fmt, machine_facts, summarize, table
 from app.simulation.photodiode import paper_c_leds, paper_c_receiver, paper_c_test_grid, simulate_powers
 
 SOLVERS = ("immune", "lsq", "trilateration")
@@ -56,10 +56,7 @@ def run(
     if realistic is not None:
         result["realistic"] = pd_realistic.bench_realistic_pd(realistic)
         print(pd_realistic.render_realistic_pd(result["realistic"]))
-    result["elapsed_s"] = time.perf_counter() - started
-    write_json(out, result)
-    print(f"wrote {out} ({result['elapsed_s']:.0f} s)")
-    return result
+    return finish_run(out, result, started)
 
 
 def run_paper_c(config: PdBenchConfig) -> dict[str, Any]:

@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from app.bench.report import fmt, machine_facts, table, write_json
+from app.bench.report import finish_run, fmt, machine_facts, table
 from app.config import Settings
 from app.persistence import migrate
 from app.persistence.models import Controller, Led, ProvisioningItem, Venue
@@ -47,10 +47,7 @@ def run(config: ProvisionBenchConfig, out: Path) -> dict[str, Any]:
     result: dict[str, Any] = {"benchmark": "provision", "config": asdict(config), "machine": machine_facts()}
     result["scenarios"] = [bench_scenario(config, loss) for loss in config.losses]
     print(render(result))
-    result["elapsed_s"] = time.perf_counter() - started
-    write_json(out, result)
-    print(f"wrote {out} ({result['elapsed_s']:.0f} s)")
-    return result
+    return finish_run(out, result, started)
 
 
 def bench_scenario(config: ProvisionBenchConfig, loss: float) -> dict[str, Any]:

@@ -6,6 +6,7 @@ import json
 import os
 import platform
 import re
+import time
 from collections.abc import Callable, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
@@ -64,6 +65,14 @@ def machine_facts() -> dict[str, Any]:
 def write_json(path: Path, data: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data, indent=2, default=_jsonable) + "\n")
+
+
+def finish_run(out: Path, result: dict[str, Any], started: float) -> dict[str, Any]:
+    """Stamp a benchmark's elapsed time (since ``started``, a ``perf_counter``), write its JSON, say where."""
+    result["elapsed_s"] = time.perf_counter() - started
+    write_json(out, result)
+    print(f"wrote {out} ({result['elapsed_s']:.0f} s)")
+    return result
 
 
 def _jsonable(value: Any) -> Any:

@@ -36,7 +36,7 @@ from app.algorithms.fix import Fix
 from app.algorithms.stereo.pipeline import StereoOptions, locate_stereo
 from app.algorithms.stereo.rig import paper_b_rig
 from app.algorithms.venue import MapLed, VenueSnapshot
-from app.bench.report import fmt, machine_facts, summarize, table, write_json
+from app.bench.report import finish_run, fmt, machine_facts, summarize, table
 from app.simulation import stereo as stereo_sim
 from app.simulation.camera import SimLed, realistic_options
 
@@ -81,10 +81,7 @@ def run(config: StereoBenchConfig, out: Path) -> dict[str, Any]:
     print(render_ranging(result["ranging"]))
     result["timing"] = bench_timing(config)
     print(render_timing(result["timing"]))
-    result["elapsed_s"] = time.perf_counter() - started
-    write_json(out, result)
-    print(f"wrote {out} ({result['elapsed_s']:.0f} s)")
-    return result
+    return finish_run(out, result, started)
 
 
 def render(result: dict[str, Any]) -> str:

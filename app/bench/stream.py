@@ -30,7 +30,7 @@ from app.algorithms.fix import horizontal_radius_95_m
 from app.algorithms.photodiode.pipeline import run_pd_solver
 from app.algorithms.tracking.kalman import track
 from app.bench import pd_realistic
-from app.bench.report import fmt, machine_facts, summarize, table, write_json
+from app.bench.report import finish_run, fmt, machine_facts, summarize, table
 from app.simulation import photodiode as pd_sim
 
 
@@ -54,10 +54,7 @@ def run(config: StreamBenchConfig, out: Path, workdir: Path) -> dict[str, Any]:
     print(render_load(result["load"]))
     result["tracking"] = bench_tracking(config)
     print(render_tracking(result["tracking"]))
-    result["elapsed_s"] = time.perf_counter() - started
-    write_json(out, result)
-    print(f"wrote {out} ({result['elapsed_s']:.0f} s)")
-    return result
+    return finish_run(out, result, started)
 
 
 def render(result: dict[str, Any]) -> str:

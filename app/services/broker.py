@@ -155,11 +155,16 @@ class Broker:
         self._control_listeners.append(listener)
 
     def publish_control(self, message: dict[str, Any]) -> None:
-        """Send a control message to every worker, this one included (from any thread)."""
+        """Send a control message to every worker (from any thread).
+
+        This worker's listeners have it before the call returns; the others get it through the transport
+        (a Redis worker also hears its own message back: listeners must be idempotent, as evictions are).
+        """
+        self._dispatch_control(message)
         self._control_transport(message)
 
     def _control_transport(self, message: dict[str, Any]) -> None:
-        self._dispatch_control(message)
+        """Carry a control message to the other workers (none in one process)."""
 
     def _dispatch_control(self, message: dict[str, Any]) -> None:
         for listener in list(self._control_listeners):
@@ -237,7 +242,6 @@ class RedisBroker(Broker):
             self._sync.publish(CONTROL_CHANNEL, json.dumps(message))
         except Exception as error:  # noqa: BLE001 -- other workers fall back on their cache TTL
             logger.warning("redis control publish failed", extra={"error": str(error)})
-            self._dispatch_control(message)  # this worker at least
 
     async def _read(self) -> None:
         async for item in self._pubsub.listen():

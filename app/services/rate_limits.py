@@ -37,7 +37,6 @@ class RateLimiter:
             raise ValueError("the default rate limit must be ≥ 0 (0: no default limit)")
         self.default_per_minute = default_per_minute
         self._clock = clock
-        self.refused = 0
 
     def limit_of(self, grant: KeyGrant) -> int:
         """The key's budget per window (0: unlimited)."""
@@ -52,7 +51,6 @@ class RateLimiter:
         window = int(now // WINDOW_S)
         count = await self._count(grant.id, window)
         if count is not None and count > limit:
-            self.refused += 1
             retry_after_s = max(1, math.ceil((window + 1) * WINDOW_S - now))
             raise TooManyRequests(
                 f"API key {grant.id} is limited to {limit} requests per minute; retry in {retry_after_s} s",

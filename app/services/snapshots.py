@@ -82,8 +82,6 @@ class VenueSnapshotCache:
         self._clock = clock
         self._entries: OrderedDict[int, _CachedSnapshot] = OrderedDict()
         self._lock = threading.Lock()
-        self.hits = 0
-        self.misses = 0
 
     def load(self, session: Session, venue_id: int) -> VenueSnapshot:
         """The venue's snapshot as stored now (NotFound when the venue does not exist)."""
@@ -96,7 +94,6 @@ class VenueSnapshotCache:
             entry = self._entries.get(venue_id)
             if entry is not None and now - entry.checked_at < self.check_interval_s:
                 self._entries.move_to_end(venue_id)
-                self.hits += 1
                 return entry.snapshot, entry.stamp
         stamp = session.execute(
             select(Venue.map_version, Venue.updated_at).where(Venue.id == venue_id)
@@ -105,13 +102,11 @@ class VenueSnapshotCache:
             with self._lock:
                 self._entries[venue_id] = _CachedSnapshot(entry.stamp, entry.snapshot, now)
                 self._entries.move_to_end(venue_id)
-                self.hits += 1
             return entry.snapshot, entry.stamp
         venue, leds = get_led_map(session, venue_id)  # NotFound for a venue that does not exist
         snapshot = snapshot_from_rows(venue, leds)
         read_at = (venue.map_version, venue.updated_at)  # the version the full read saw (maybe newer)
         with self._lock:
-            self.misses += 1
             self._entries[venue_id] = _CachedSnapshot(read_at, snapshot, now)
             self._entries.move_to_end(venue_id)
             while len(self._entries) > self.max_venues:

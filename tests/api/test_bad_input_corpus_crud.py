@@ -16,14 +16,13 @@ unparsable bodies, garbage CSV, ids at the edges, conflicts and failed precondit
 from __future__ import annotations
 
 import json
-import uuid
 from collections.abc import ItemsView, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import Engine, select, text
+from sqlalchemy import Engine, select
 
 from app.config import Settings
 from app.main import create_app
@@ -32,7 +31,7 @@ from app.persistence.base import Base
 from app.persistence.session import make_engine, make_session_factory, session_scope
 from app.services import api_keys
 from tests.helpers.api import PIXEL_FRONT, PROBLEM_JSON, led, snapshot
-from tests.helpers.backends import BACKENDS, POSTGRES_URL, postgres_schema_url
+from tests.helpers.backends import BACKENDS, postgres_schema
 from tests.helpers.database import Database, Keys
 
 # --- the world the cases run against --------------------------------------------------------------------
@@ -92,22 +91,13 @@ def corpus_database(
         yield Database("sqlite", url, engine)
         engine.dispose()
         return
-    assert POSTGRES_URL is not None
-    base_url = Settings(database_url=POSTGRES_URL).database_url
-    admin_engine = make_engine(base_url)
-    schema = f"vlp_corpus_{uuid.uuid4().hex[:10]}"
-    with admin_engine.begin() as connection:
-        connection.execute(text(f'CREATE SCHEMA "{schema}"'))
-    url = postgres_schema_url(base_url, schema)
-    engine = make_engine(url)
-    try:
-        migrate.upgrade(engine)
-        yield Database("postgresql", url, engine)
-    finally:
-        engine.dispose()
-        with admin_engine.begin() as connection:
-            connection.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
-        admin_engine.dispose()
+    with postgres_schema("vlp_corpus") as url:
+        engine = make_engine(url)
+        try:
+            migrate.upgrade(engine)
+            yield Database("postgresql", url, engine)
+        finally:
+            engine.dispose()
 
 
 @pytest.fixture(scope="module")

@@ -25,12 +25,10 @@ from app.api.schemas.controllers import ControllerCreate
 from app.api.schemas.leds import Beacon, LedCreate, LedUpdate
 from app.api.schemas.navigation import PathNodeIn
 from app.api.schemas.venues import VenueCreate
-from app.persistence.session import make_session_factory, session_scope
-from app.services.demo import load_demo
 from app.services.text_rules import FREE_TEXT_PATTERN, LINE_PATTERN, character_problem
 from app.simulation.photodiode import paper_c_leds, paper_c_receiver, simulate_powers
 from tests.helpers.api import assert_problem
-from tests.helpers.database import Database, Keys
+from tests.helpers.database import Keys
 
 for _module in pkgutil.iter_modules(app.api.schemas.__path__):
     importlib.import_module(f"app.api.schemas.{_module.name}")
@@ -253,16 +251,6 @@ def test_a_rotation_check_cannot_be_fooled_by_overflow_or_nan(matrix: list[list[
 
 
 # --- end to end ---------------------------------------------------------------------------------------------
-
-
-@pytest.fixture
-def room_c(client: TestClient, keys: Keys, database: Database) -> dict[str, Any]:
-    with session_scope(make_session_factory(database.engine)) as session:
-        load_demo(session, make_keys=False)
-    venues = client.get("/v1/venues", headers=keys.viewer).json()["items"]
-    venue = next(v for v in venues if v["name"] == "Paper C room")
-    leds = client.get(f"/v1/venues/{venue['id']}/leds", headers=keys.viewer).json()["leds"]
-    return {"venue": venue, "leds": leds}
 
 
 def test_huge_facings_are_stored_as_unit_vectors_and_fixes_keep_working(

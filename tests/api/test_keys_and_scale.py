@@ -187,19 +187,6 @@ def test_a_full_worker_refuses_heavy_work_with_503_before_reading_the_body(
 # --- caches ----------------------------------------------------------------------------------------
 
 
-@pytest.fixture
-def room_c(client: TestClient, keys: Keys, database: Any) -> dict[str, Any]:
-    with session_scope(make_session_factory(database.engine)) as session:
-        load_demo(session, make_keys=False)
-    venue = next(
-        v
-        for v in client.get("/v1/venues", headers=keys.viewer).json()["items"]
-        if v["name"] == "Paper C room"
-    )
-    leds = client.get(f"/v1/venues/{venue['id']}/leds", headers=keys.viewer)
-    return {"venue": venue, "leds": leds.json()["leds"], "etag": leds.headers["etag"]}
-
-
 def _pd_body(room: dict[str, Any], position: tuple[float, float, float]) -> dict[str, Any]:
     samples = simulate_powers(
         np.array([position]), paper_c_leds(), paper_c_receiver(), np.random.default_rng(7), snr_db=40.0

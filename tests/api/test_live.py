@@ -7,7 +7,6 @@ import json
 import socket
 import threading
 import time
-from typing import Any
 
 import numpy as np
 import pytest
@@ -22,19 +21,6 @@ from app.simulation.photodiode import paper_c_leds, paper_c_receiver, robot_traj
 from tests.helpers.database import Database, Keys
 
 TRUTH = (1.0, 2.0, 0.75)
-
-
-@pytest.fixture
-def room_c(client: TestClient, keys: Keys, database: Database) -> dict[str, Any]:
-    with session_scope(make_session_factory(database.engine)) as session:
-        load_demo(session, make_keys=False)
-    venue = next(
-        v
-        for v in client.get("/v1/venues", headers=keys.viewer).json()["items"]
-        if v["name"] == "Paper C room"
-    )
-    leds = client.get(f"/v1/venues/{venue['id']}/leds", headers=keys.viewer).json()["leds"]
-    return {"venue": venue, "leds": leds}
 
 
 def _measurements(room: dict, position: tuple[float, float, float], seed: int) -> list[dict]:

@@ -8,26 +8,9 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from app.persistence.session import make_session_factory, session_scope
-from app.services.demo import load_demo
 from app.simulation.photodiode import paper_c_leds, paper_c_receiver, simulate_cdma_stream, simulate_powers
 from tests.helpers.api import assert_problem, snapshot
 from tests.helpers.database import Keys
-
-
-@pytest.fixture
-def room_c(client: TestClient, keys: Keys, database) -> dict[str, Any]:
-    with session_scope(make_session_factory(database.engine)) as session:
-        load_demo(session, make_keys=False)
-    venue = next(
-        v
-        for v in client.get("/v1/venues", headers=keys.viewer).json()["items"]
-        if v["name"] == "Paper C room"
-    )
-    leds = client.get(f"/v1/venues/{venue['id']}/leds", headers=keys.viewer).json()["leds"]
-    # the demo map lists the corners in the order of paper_c_leds(): (0,0), (3,0), (3,3), (0,3)
-    assert [(l["x_m"], l["y_m"]) for l in leds] == [(0, 0), (3, 0), (3, 3), (0, 3)]
-    return {"venue": venue, "leds": leds}
 
 
 def _measure(room: dict, position: tuple[float, float, float], seed: int, snr_db: float = 40.0) -> list[dict]:

@@ -30,15 +30,13 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-from sqlalchemy import text
 from websockets.sync.client import connect
 
-from app.config import Settings
 from app.persistence.session import make_engine, make_session_factory, session_scope
 from app.services import api_keys
 from app.services.demo import load_demo
 from app.simulation.photodiode import paper_c_leds, paper_c_receiver, simulate_powers
-from tests.helpers.database import POSTGRES_URL, postgres_schema_url
+from tests.helpers.backends import POSTGRES_URL, postgres_schema
 
 REDIS_URL = "redis://127.0.0.1:6379/0"
 
@@ -76,18 +74,8 @@ def _vlp(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
 
 @pytest.fixture(scope="module")
 def schema_url() -> Iterator[str]:
-    assert POSTGRES_URL is not None
-    base = Settings(database_url=POSTGRES_URL).database_url
-    admin = make_engine(base)
-    schema = f"vlp_topology_{uuid.uuid4().hex[:10]}"
-    with admin.begin() as connection:
-        connection.execute(text(f'CREATE SCHEMA "{schema}"'))
-    try:
-        yield postgres_schema_url(base, schema)
-    finally:
-        with admin.begin() as connection:
-            connection.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
-        admin.dispose()
+    with postgres_schema("vlp_topology") as url:
+        yield url
 
 
 class Server:

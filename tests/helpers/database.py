@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
-from urllib.parse import quote
 
 from sqlalchemy import Engine
 
@@ -25,13 +23,3 @@ class Keys:
     admin: dict[str, str]
     device: dict[str, str]
     viewer: dict[str, str]
-
-
-#: the PostgreSQL server database tests also run on (``.ci/run`` sets it when one answers), or None
-POSTGRES_URL = os.environ.get("VLP_TEST_POSTGRES_URL")
-
-
-def postgres_schema_url(base_url: str, schema: str) -> str:
-    """``base_url`` with its connections' search_path set to ``schema`` (one test database per schema)."""
-    separator = "&" if "?" in base_url else "?"
-    return f"{base_url}{separator}options={quote(f'-csearch_path={schema}')}"
