@@ -271,7 +271,7 @@ def _fix_records(drawn: DrawnFrame, venue: VenueSnapshot) -> dict[str, Any]:
             error = np.asarray(fix.position_m) - drawn.position_m
             entry.update(
                 xy_m=float(math.hypot(error[0], error[1])), xyz_m=float(np.linalg.norm(error)),
-                accuracy_m=fix.accuracy_m, method=fix.method,
+                accuracy_m=fix.accuracy_m, method=fix.method, crlb_m=fix.crlb_m,
             )  # fmt: skip
         out[label] = entry
     return out
@@ -362,8 +362,15 @@ def _fix_summary(fixes: list[dict[str, Any]]) -> list[dict[str, Any]]:
             confident_wrong = sum(
                 r > CONFIDENT_FACTOR and e["xy_m"] > CONFIDENT_WRONG_M for r, e in zip(ratios, with_accuracy)
             )
+            bounded = [e for e in fixed if e.get("crlb_m")]
+            # efficiency: RMS 3-D error over RMS Cramér–Rao bound of the same fixes (1.0 = efficient)
+            efficiency = (
+                math.sqrt(np.mean([e["xyz_m"] ** 2 for e in bounded]) / np.mean([e["crlb_m"] ** 2 for e in bounded]))
+                if bounded else None
+            )  # fmt: skip
             rows.append({
                 "pipeline": label, "group": group, "frames": len(chosen),
+                "crlb_m": summarize([e["crlb_m"] for e in bounded]), "rms_over_crlb": efficiency,
                 "fix_rate": len(fixed) / len(chosen) if chosen else None,
                 "ambiguous": sum(bool(e["reason"] and e["reason"].startswith("ambiguous")) for e in chosen),
                 "xyz_m": summarize([e["xyz_m"] for e in fixed]), "xy_m": summarize([e["xy_m"] for e in fixed]),
@@ -397,11 +404,16 @@ def bench_realistic_timing(config: RealisticConfig, rng: np.random.Generator) ->
             position = np.array(
                 [rng.uniform(1.0, 2.2), rng.uniform(1.0, 2.0), scene.size_z_m - rng.uniform(1.2, 1.8)]
             )
-            R_world_cam = geometry.R_world_front_camera(rng.uniform(0.0, 360.0), 2.0, -1.0)
+            heading_deg = rng.uniform(0.0, 360.0)
+            R_world_cam = geometry.R_world_front_camera(heading_deg, 2.0, -1.0)
             frame = simulate_frame(
                 camera, installation.sim_leds, R_world_cam, position, options=options, rng=rng
             )
-            imu = ImuReading(heading_deg=None, pitch_deg=2.0, roll_deg=-1.0)
+            # a full IMU reading, so that one-LED frames are solved too (the solve is part of the figure)
+            imu = ImuReading(
+                heading_deg=geometry.compass_from_venue_heading(heading_deg, scene.y_axis_azimuth_deg),
+                pitch_deg=2.0, roll_deg=-1.0,
+            )  # fmt: skip
             spec = camera_spec(camera)
             jpeg = b""
             if encoding == "jpeg":
@@ -438,13 +450,15 @@ def render_realistic(section: dict[str, Any]) -> str:
         rows = [
             [r["pipeline"], r["group"], r["frames"], fmt(r["fix_rate"], 100, 0) + " %", r["ambiguous"],
              fmt(r["xyz_m"]["mean"], 100), fmt(r["xyz_m"]["median"], 100), fmt(r["xy_m"]["p95"], 100),
-             fmt(r["coverage"], 100, 0) + " %", fmt(r["worst_ratio"], 1, 1), r["confident_wrong"]]
+             fmt(r["coverage"], 100, 0) + " %", fmt(r["worst_ratio"], 1, 1), r["confident_wrong"],
+             fmt((r.get("crlb_m") or {}).get("mean"), 100), fmt(r.get("rms_over_crlb"), 1)]
             for r in scene["fixes"]
         ]  # fmt: skip
         parts.append(table(
-            f"r. Realistic set — fixes, {scene['scene']} (errors in cm; coverage = share with xy error ≤ accuracy_m)",
+            f"r. Realistic set — fixes, {scene['scene']} (errors in cm; coverage = share with xy error ≤ accuracy_m; "
+            "CRLB = the pose solver's Cramér–Rao bound on the 3-D RMS error at each fix)",
             ["pipeline", "frames", "n", "fix rate", "ambiguous", "xyz mean", "xyz median", "xy 95 %", "coverage",
-             "worst err/acc", "confident wrong"], rows,
+             "worst err/acc", "confident wrong", "CRLB mean", "RMS / CRLB"], rows,
         ))  # fmt: skip
     rows = [
         [r["resolution"], r["input"], fmt(r["pipeline_ms"]["median"]), fmt(r["pipeline_ms"]["p95"]),

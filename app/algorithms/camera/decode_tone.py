@@ -383,9 +383,11 @@ class _Model:
 #: of :func:`_sigma_f` (the response absorbs sub-bin edge shifts; measured 3e-6–1e-5 on realistic frames at
 #: exposures of 0.07–0.17 period, against ≥ 1e-2 for fits whose edges span several bins)
 SHARP_EDGE_INFO = 1e-4
-#: ... and only with at least this many stripe edges (3 periods): with fewer, the envelope trading with the
-#: frequency is a real ambiguity that the edge count must not hide
-SHARP_EDGE_MIN_EDGES = 6.0
+#: ... and only with at least this many stripe edges (2 periods): with fewer, the envelope trading with the
+#: frequency is a real ambiguity that the edge count must not hide. At 6 edges (3 periods) the realistic
+#: tone hall lost lamps of 2.5–2.9 periods at 30–50 µs exposures whose fits were within 1 Hz of their
+#: 1 kHz tone ("degenerate fit"); at 4 they are read, with no wrong id in 536 realistic lamps (seed 20261221)
+SHARP_EDGE_MIN_EDGES = 4.0
 
 
 def _sigma_f(

@@ -782,13 +782,18 @@ def locate_from_frame(
             u, v = to_upload_px(entry.pixel_u_px, entry.pixel_v_px)
             entry = dataclasses.replace(entry, pixel_u_px=u, pixel_v_px=v)
         in_upload_px.append(entry)
+    crlb_m = None
+    if estimate.success and estimate.method == "pose" and estimate.covariance_m2 is not None:
+        # the pose solver's covariance is (JᵀWJ)⁻¹ of its whole noise model (pixels, map σ, lamp size,
+        # IMU priors) at the fix: the Cramér–Rao bound on the 3-D RMS error is √tr of its position block
+        crlb_m = math.sqrt(float(np.trace(estimate.covariance_m2)))
     notes = list(estimate.notes)
     if estimate.success and estimate.reason and estimate.reason not in notes:
         notes.append(estimate.reason)  # a success's reason carries remarks (older solvers put them there)
     return make_fix(
         venue, modality="camera", method=estimate.method, decoder=decoder, success=estimate.success,
         reason=estimate.reason, position_m=estimate.position_world_m, covariance_m2=estimate.covariance_m2,
-        heading_deg=estimate.heading_deg, heading_sigma_deg=estimate.heading_sigma_deg, notes=notes,
+        crlb_m=crlb_m, heading_deg=estimate.heading_deg, heading_sigma_deg=estimate.heading_sigma_deg, notes=notes,
         candidates_m=estimate.candidates_world_m, residual=estimate.residual_px, leds=in_upload_px,
         timings_ms=timings,
     )  # fmt: skip

@@ -52,6 +52,8 @@ def test_fix_matches_the_simulated_pose() -> None:
     assert fix.venue_id == VENUE.id and fix.map_version == VENUE.map_version
     assert fix.heading_deg is not None and abs(geometry.angle_diff_deg(fix.heading_deg, 30.0)) < 2.0
     assert fix.accuracy_m is not None and fix.covariance_m2 is not None and fix.covariance_m2.shape == (3, 3)
+    # the pose solver's covariance is its whole noise model's information inverse: crlb_m = √tr Σ
+    assert fix.crlb_m == pytest.approx(float(np.sqrt(np.trace(fix.covariance_m2))))
     used = [led for led in fix.leds if led.used]
     assert len(used) >= 2 and all(led.led_id in VENUE.leds_by_id for led in used)
     assert {"prepare_ms", "detect_ms", "beacon_decode_ms", "solve_ms"} <= set(fix.timings_ms)
@@ -112,3 +114,12 @@ def test_a_frame_of_another_aspect_ratio_is_refused() -> None:
 def test_a_zero_gravity_vector_is_refused() -> None:
     with pytest.raises(MeasurementRejected, match="imu.gravity"):
         locate_from_frame(_frame(5, (1.5, 1.6, 1.2), 0.0), SPEC, VENUE, ImuReading(gravity=(0.0, 0.0, 0.0)))
+
+
+def test_a_paper_solver_fix_states_no_cramer_rao_bound() -> None:
+    """Paper A's dual method has no noise model: its fix carries no covariance and no crlb_m."""
+    fix = locate_from_frame(
+        _frame(1, (1.9, 1.9, 1.0), 30.0), SPEC, VENUE, _imu(30.0), decoder="fwr", solver="dual"
+    )
+    assert fix.success, fix.no_fix_reason
+    assert fix.crlb_m is None and fix.covariance_m2 is None

@@ -37,14 +37,16 @@ SIZE_NOISE_REL = 0.02
 
 def _trials(
     rng: np.random.Generator, min_leds: int, exact: bool
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Horizontal error / r95, horizontal error (m) and |heading error| / σ_heading over FRAMES fixes.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Horizontal error / r95, horizontal error (m), |heading error| / σ_heading and
+    (3-D error, √tr Σ) pairs (m, (FRAMES, 2)) over FRAMES fixes.
 
     ``exact``: keep ``min_leds`` of the visible LEDs (a frame where the others are blocked), else all.
     """
     ratio: list[float] = []
     err_m: list[float] = []
     heading_z: list[float] = []
+    error_and_bound: list[tuple[float, float]] = []
     while len(ratio) < FRAMES:
         t, psi, pitch, roll = random_pose(rng)
         visible = observe(t, psi, pitch, roll)
@@ -73,7 +75,10 @@ def _trials(
         ratio.append(horizontal_m / horizontal_radius_95_m(est.covariance_m2))
         err_m.append(horizontal_m)
         heading_z.append(abs(geometry.angle_diff_deg(est.heading_deg, psi)) / est.heading_sigma_deg)
-    return np.array(ratio), np.array(err_m), np.array(heading_z)
+        error_and_bound.append(
+            (float(np.linalg.norm(est.position_world_m - t)), math.sqrt(float(np.trace(est.covariance_m2))))
+        )
+    return np.array(ratio), np.array(err_m), np.array(heading_z), np.array(error_and_bound)
 
 
 @pytest.mark.parametrize(
@@ -91,7 +96,15 @@ def test_reported_95_percent_radius_covers_the_true_error(min_leds: int, exact: 
     margin (over seeds 0–9 the 200-frame coverage spanned 94–99 % for 1 LED, 92.5–97.5 % for 2,
     91–98.5 % for ≥ 3). The worst error seen was 1.9× the radius; 3× allows for heavy tails.
     """
-    ratio, err_m, heading_z = _trials(np.random.default_rng(seed), min_leds, exact)
+    ratio, err_m, heading_z, error_and_bound = _trials(np.random.default_rng(seed), min_leds, exact)
+    # √tr Σ is the fix's crlb_m (app.algorithms.camera.pipeline): the RMS 3-D error over the RMS bound
+    # measured 0.70 (1 LED: the stated 5 % size σ exceeds this test's ≈ 3 % size error), 0.99 (2), 1.06
+    # (≥ 3) on these seeds. Over 200 frames the RMS of a 3-D Gaussian error has a ≈ 3 % sampling σ, so
+    # [0.85, 1.2] is ≈ 5 σ wide; below 0.85 the bound would be loose, above 1.2 the solver inefficient
+    efficiency = math.sqrt(np.mean(error_and_bound[:, 0] ** 2) / np.mean(error_and_bound[:, 1] ** 2))
+    assert efficiency <= 1.2, f"RMS 3-D error {efficiency:.2f}× the RMS Cramér–Rao bound"
+    if min_leds >= 2:
+        assert efficiency >= 0.85, f"RMS 3-D error only {efficiency:.2f}× the bound: the bound is loose"
     coverage = float(np.mean(ratio <= 1.0))
     assert 0.90 <= coverage <= 0.98, (
         f"95 % radius covers {coverage:.1%} (mean error {err_m.mean() * 100:.1f} cm)"
