@@ -363,11 +363,12 @@ def _fix_summary(fixes: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 r > CONFIDENT_FACTOR and e["xy_m"] > CONFIDENT_WRONG_M for r, e in zip(ratios, with_accuracy)
             )
             bounded = [e for e in fixed if e.get("crlb_m")]
-            # efficiency: RMS 3-D error over RMS Cramér–Rao bound of the same fixes (1.0 = efficient)
+            # efficiency: RMS over the fixes of (3-D error / that fix's Cramér–Rao bound) — 1.0 for an efficient
+            # solver whose noise model is right. Per fix, because the bounds of one group differ by 100×
+            # (a frame without an IMU, two lamps close together): a pooled RMS would be one frame's
             efficiency = (
-                math.sqrt(np.mean([e["xyz_m"] ** 2 for e in bounded]) / np.mean([e["crlb_m"] ** 2 for e in bounded]))
-                if bounded else None
-            )  # fmt: skip
+                math.sqrt(np.mean([(e["xyz_m"] / e["crlb_m"]) ** 2 for e in bounded])) if bounded else None
+            )
             rows.append({
                 "pipeline": label, "group": group, "frames": len(chosen),
                 "crlb_m": summarize([e["crlb_m"] for e in bounded]), "rms_over_crlb": efficiency,
@@ -451,14 +452,14 @@ def render_realistic(section: dict[str, Any]) -> str:
             [r["pipeline"], r["group"], r["frames"], fmt(r["fix_rate"], 100, 0) + " %", r["ambiguous"],
              fmt(r["xyz_m"]["mean"], 100), fmt(r["xyz_m"]["median"], 100), fmt(r["xy_m"]["p95"], 100),
              fmt(r["coverage"], 100, 0) + " %", fmt(r["worst_ratio"], 1, 1), r["confident_wrong"],
-             fmt((r.get("crlb_m") or {}).get("mean"), 100), fmt(r.get("rms_over_crlb"), 1)]
+             fmt((r.get("crlb_m") or {}).get("median"), 100), fmt(r.get("rms_over_crlb"), 1)]
             for r in scene["fixes"]
         ]  # fmt: skip
         parts.append(table(
             f"r. Realistic set — fixes, {scene['scene']} (errors in cm; coverage = share with xy error ≤ accuracy_m; "
             "CRLB = the pose solver's Cramér–Rao bound on the 3-D RMS error at each fix)",
             ["pipeline", "frames", "n", "fix rate", "ambiguous", "xyz mean", "xyz median", "xy 95 %", "coverage",
-             "worst err/acc", "confident wrong", "CRLB mean", "RMS / CRLB"], rows,
+             "worst err/acc", "confident wrong", "CRLB median", "RMS err/CRLB"], rows,
         ))  # fmt: skip
     rows = [
         [r["resolution"], r["input"], fmt(r["pipeline_ms"]["median"]), fmt(r["pipeline_ms"]["p95"]),

@@ -367,12 +367,19 @@ class _Model:
         return self.folded(self.solve(g)[1], g)
 
     def folded(self, coef: FloatArray, g: FloatArray) -> float:
-        """Amplitude-weighted fraction of bins whose H_r folds back (by > 30 %) over the template's range."""
-        lo = min(max(float(g.min()), 0.0), 1.0)
-        hi = min(max(float(g.max()), 0.0), 1.0)
+        """Amplitude-weighted fraction of bins whose H_r folds back (by > 30 %) over the template's values.
+
+        H_r is evaluated at the template's own 9 quantiles (0, ⅛, …, 1), not on an even grid over its
+        range: a sharp, short-exposure template takes two levels almost only, and the least-squares response
+        is unconstrained between them (it may bend anywhere there without any row seeing it). On the
+        realistic tone set, an even grid rejected lamps at 0.06–0.5 period exposures whose fits sat within
+        1 Hz of their tone ("no monotone response"); a sub-harmonic fit that folds does so over template
+        values its rows do take (a blurred template), which the quantiles keep.
+        """
         cm = self._coef_matrix(coef)
-        # H_r(v) = Σ_m v^m c_m(r) at 9 levels v ∈ [g_min, g_max]
-        levels = np.vander(np.linspace(lo, hi, 9), len(self.spec), increasing=True) @ cm.T
+        # H_r(v) = Σ_m v^m c_m(r) at the 9 quantiles of the template values v (clipped to [0, 1])
+        quantiles = np.quantile(np.clip(g, 0.0, 1.0), np.linspace(0.0, 1.0, 9))
+        levels = np.vander(quantiles, len(self.spec), increasing=True) @ cm.T
         top, bottom = levels.max(axis=0), levels.min(axis=0)
         amp = np.maximum(top - bottom, 1e-300)
         fold = np.maximum(top - levels[-1], levels[0] - bottom) / amp
