@@ -39,10 +39,12 @@ const $=s=>document.querySelector(s); const state={venue:null,leds:[],paths:null
 const keyInput=$('#key'); keyInput.value=sessionStorage.getItem('vlpKey')||'';
 function hdr(){return {'X-API-Key':keyInput.value,'Content-Type':'application/json'}}
 async function api(path,opts={}){const r=await fetch('/v1'+path,{...opts,headers:hdr()});if(!r.ok)throw new Error((await r.json()).detail||r.status);return r.json()}
-async function loadVenues(){sessionStorage.setItem('vlpKey',keyInput.value);
- try{const v=await api('/venues');const sel=$('#venue');sel.innerHTML='';
+let loadedKey=null;
+async function loadVenues(){if(keyInput.value===loadedKey)return;loadedKey=keyInput.value;sessionStorage.setItem('vlpKey',keyInput.value);
+ try{const v=await api('/venues');const sel=$('#venue'),keep=sel.value;sel.innerHTML='';
   for(const x of v.items){const o=document.createElement('option');o.value=x.id;o.textContent=x.name;sel.appendChild(o)}
-  await pickVenue()}catch(e){$('#status').textContent='error: '+e.message}}
+  if(v.items.some(x=>String(x.id)===keep))sel.value=keep;
+  await pickVenue()}catch(e){loadedKey=null;$('#status').textContent='error: '+e.message}}
 async function pickVenue(){const id=+$('#venue').value;state.venue=(await api('/venues/'+id));
  state.leds=(await api('/venues/'+id+'/leds')).leds;try{state.paths=await api('/venues/'+id+'/paths')}catch(e){state.paths=null}
  state.devices={};state.route=null;

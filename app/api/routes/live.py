@@ -186,7 +186,11 @@ async def _authenticate(websocket: WebSocket, role: str, venue_id: int | None = 
     if key is None:
         try:
             first = await asyncio.wait_for(websocket.receive_json(), AUTH_TIMEOUT_S)
-        except (TimeoutError, ValueError, WebSocketDisconnect):
+        except WebSocketDisconnect:
+            return (
+                None  # the client left before authenticating (a dashboard switching venues): nothing to close
+            )
+        except (TimeoutError, ValueError):
             await websocket.close(
                 code=4401, reason='authenticate: send {"event": "auth", "api_key": …} first'
             )
