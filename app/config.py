@@ -225,6 +225,13 @@ class Settings(BaseSettings):
         "connection closed. 30 s needs 18 Mbit/s for a 64 MiB upload, 1.3 Mbit/s for a 5 MB photo.",
     )
 
+    ws_per_message_deflate: bool = Field(
+        False,
+        description="`vlp serve`: offer WebSocket permessage-deflate compression. Off by default: stream "
+        "messages are ~1 kB of JSON on a local network, and compressing them cost 9 % of the server's CPU "
+        "per streamed fix (py-spy, `vlp bench stream`).",
+    )
+
     @field_validator("controller_tcp_allow")
     @classmethod
     def _tcp_rules_parse(cls, rules: list[str]) -> list[str]:

@@ -45,8 +45,21 @@ def horizontal_radius_95_m(covariance_m2: ArrayLike) -> float:
     least the ellipse's 95 %).
     """
     cov = np.asarray(covariance_m2, dtype=float)
-    horizontal_max = float(np.max(np.linalg.eigvalsh(cov[:2, :2])))
+    a, b, c = float(cov[0, 0]), float(cov[1, 0]), float(cov[1, 1])
+    # larger eigenvalue of the symmetric 2×2 block (lower triangle, as numpy's eigvalsh reads it), closed form:
+    # λ_max = (a + c)/2 + √(((a − c)/2)² + b²) — no cancellation, and ~20× cheaper than eigvalsh per fix
+    horizontal_max = 0.5 * (a + c) + math.hypot(0.5 * (a - c), b)
     return math.sqrt(max(horizontal_max, 0.0) * CHI2_2DOF_95)
+
+
+def horizontal_positive_definite(covariance_m2: ArrayLike) -> bool:
+    """Whether the horizontal 2×2 block of a covariance (its lower triangle) is positive definite.
+
+    Sylvester's criterion: Σ_xx > 0 and det Σ_xy > 0 (what the tracker's gate and update need to invert it).
+    """
+    cov = np.asarray(covariance_m2, dtype=float)
+    a, b, c = float(cov[0, 0]), float(cov[1, 0]), float(cov[1, 1])
+    return a > 0.0 and a * c - b * b > 0.0
 
 
 def _finite_or_none(value: float | None) -> float | None:

@@ -137,6 +137,7 @@ def server_config(app: Any, settings: Settings, **overrides: Any) -> uvicorn.Con
         "log_config": None,
         "access_log": False,
         "http": header_deadline_protocol(settings.request_header_timeout_s),
+        "ws_per_message_deflate": settings.ws_per_message_deflate,
     }
     options.update(overrides)
     return uvicorn.Config(app, **options)
@@ -160,6 +161,7 @@ def serve_workers(settings: Settings, workers: int) -> None:
         port=settings.port,
         workers=workers,
         http="app.api.server:SettingsHeaderDeadlineProtocol",
+        ws_per_message_deflate=settings.ws_per_message_deflate,
         log_config=None,
         access_log=False,
     )

@@ -470,8 +470,14 @@ class Server:
     """``vlp serve`` in a subprocess (its own process group, killed on exit, also on error)."""
 
     def __init__(
-        self, workers: int, database_url: str, workdir: Path, max_heavy_requests: int | None
+        self,
+        workers: int,
+        database_url: str,
+        workdir: Path,
+        max_heavy_requests: int | None,
+        extra_env: dict[str, str] | None = None,
     ) -> None:
+        self.extra_env = dict(extra_env or {})
         self.workers = workers
         self.database_url = database_url
         self.workdir = workdir
@@ -488,6 +494,7 @@ class Server:
         env.pop("VLP_MAX_HEAVY_REQUESTS", None)  # the default, unless this server says otherwise
         if self.max_heavy_requests is not None:
             env["VLP_MAX_HEAVY_REQUESTS"] = str(self.max_heavy_requests)
+        env.update(self.extra_env)
         if self.workers > 1:
             metrics = self.workdir / f"metrics-{self.port}"
             metrics.mkdir(parents=True, exist_ok=True)

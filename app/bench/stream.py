@@ -1,10 +1,14 @@
 """``vlp bench stream``: device streams and dashboards under load, and what tracking gains on a moving robot.
 
-1. **Load** — a local uvicorn server (one process, the embedded broker, SQLite) with the demo venues; N
-   simulated devices stream photodiode measurements over ``WS /v1/venues/{id}/stream`` at R Hz each (Paper C's
-   room, a known height, 40 dB), while M dashboards watch the venue over ``WS /v1/ws``. Measured: fixes per
-   second served, the device's send → fix-reply latency, the publish → dashboard latency (``timestamp_sent``
-   of each update against its arrival), updates each dashboard received, and drops reported by the broker.
+1. **Load** — ``vlp serve`` in its own process group (SQLite, the demo venues): one worker on the embedded
+   broker, and — when Redis answers on 127.0.0.1:6379 — two workers sharing it. N simulated devices stream
+   photodiode measurements over ``WS /v1/venues/{id}/stream`` at R Hz each (Paper C's room, a known height,
+   40 dB; one message in flight per device, the run ends on the wall clock), while M dashboards watch the
+   venue over ``WS /v1/ws`` and one more watcher subscribes and then reads nothing. The load generator is
+   this process (asyncio + websockets), on the same cores as the server. Measured: fixes per second served,
+   the device's send → fix-reply latency, the publish → dashboard latency (``timestamp_sent`` of each update
+   against its arrival), updates each healthy dashboard received and the drops it was told of, the drops the
+   stalled watcher is told of, and CPU per fix of the server's processes and of the load generator.
 2. **Tracking gain** — the realistic robot runs of ``vlp bench pd --scene realistic`` (five-LED hall, model
    error, drift, tilt, 20 % of epochs with blocked LEDs): raw ``lsq`` fixes against the tracked state of
    :mod:`app.algorithms.tracking.kalman` (forward filter, as a live stream sees it; and the RTS-smoothed
@@ -15,8 +19,8 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import socket
-import threading
 import time
 import uuid
 from dataclasses import asdict, dataclass
@@ -85,83 +89,130 @@ def _measurement_bodies(leds: list[dict[str, Any]], rng: np.random.Generator, n:
     ]
 
 
-def bench_load(config: StreamBenchConfig, workdir: Path) -> dict[str, Any]:
-    """N streaming devices and M dashboards against one local server (module docstring, 1)."""
-    import uvicorn
-    import websockets
+#: the Redis the two-worker row shares (this machine kind runs one; the row is left out when it does not answer)
+REDIS_URL = "redis://127.0.0.1:6379/0"
 
-    from app.config import Settings
-    from app.main import create_app
+
+@dataclass(frozen=True)
+class _LoadFixtures:
+    database_url: str
+    venue_id: int
+    leds: list[dict[str, Any]]
+    device_key: str
+    viewer_key: str
+
+
+def _redis_answers() -> bool:
+    try:
+        with socket.create_connection(("127.0.0.1", 6379), timeout=0.5):
+            return True
+    except OSError:
+        return False
+
+
+def _load_fixtures(workdir: Path) -> _LoadFixtures:
+    """A migrated SQLite database with the demo venues and one device and one viewer key."""
+    from sqlalchemy import select
+
     from app.persistence import migrate
+    from app.persistence.models import Venue
     from app.persistence.session import make_engine, make_session_factory, session_scope
     from app.services import api_keys
     from app.services import leds as led_service
     from app.services.demo import load_demo
 
     workdir.mkdir(parents=True, exist_ok=True)
-    database = workdir / f"stream-{uuid.uuid4().hex[:8]}.sqlite3"
-    settings = Settings(database_url=f"sqlite:///{database}", log_json=True, log_level="WARNING")
-    engine = make_engine(settings.database_url)
-    migrate.upgrade(engine)
-    with session_scope(make_session_factory(engine)) as session:
-        load_demo(session, make_keys=False)
-        _, device_key = api_keys.create_key(session, name="bench devices", role="device")
-        _, viewer_key = api_keys.create_key(session, name="bench dashboards", role="viewer")
-        from sqlalchemy import select
+    database_url = f"sqlite:///{workdir / f'stream-{uuid.uuid4().hex[:8]}.sqlite3'}"
+    engine = make_engine(database_url)
+    try:
+        migrate.upgrade(engine)
+        with session_scope(make_session_factory(engine)) as session:
+            load_demo(session, make_keys=False)
+            _, device_key = api_keys.create_key(session, name="bench devices", role="device")
+            _, viewer_key = api_keys.create_key(session, name="bench dashboards", role="viewer")
+            found = session.scalar(select(Venue.id).where(Venue.name == "Paper C room"))
+            assert found is not None  # load_demo made it
+            _, stored = led_service.get_led_map(session, int(found))
+            leds = [{"id": led.id} for led in stored]
+    finally:
+        engine.dispose()
+    return _LoadFixtures(database_url, int(found), leds, device_key, viewer_key)
 
-        from app.persistence.models import Venue
 
-        found = session.scalar(select(Venue.id).where(Venue.name == "Paper C room"))
-        assert found is not None  # load_demo made it
-        venue_id = int(found)
-        _, stored = led_service.get_led_map(session, venue_id)
-        leds = [{"id": led.id} for led in stored]
-    engine.dispose()
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(create_app(settings), host="127.0.0.1", port=port, log_level="warning",
-                                           access_log=False, ws_max_queue=1024))  # fmt: skip
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.time() + 20
-    while not server.started and time.time() < deadline:
-        time.sleep(0.05)
+def _group_cpu_s(pgid: int) -> float:
+    """User + system CPU seconds of every process in process group ``pgid`` (a server and its workers)."""
+    ticks = os.sysconf("SC_CLK_TCK")
+    total = 0
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        # fields after "(comm)": state ppid pgrp session tty tpgid flags minflt cminflt majflt cmajflt utime stime
+        if int(fields[2]) == pgid:
+            total += int(fields[11]) + int(fields[12])
+    return total / ticks
+
+
+def bench_load(config: StreamBenchConfig, workdir: Path) -> dict[str, Any]:
+    """N streaming devices and M dashboards against ``vlp serve`` (module docstring, 1): one worker on the
+    embedded broker, and two workers sharing Redis when it answers."""
+    fixtures = _load_fixtures(workdir)
+    rows = [_load_row(config, fixtures, workdir, workers=1, broker_url="memory://")]
+    redis = _redis_answers()
+    if redis:
+        rows.append(_load_row(config, fixtures, workdir, workers=2, broker_url=REDIS_URL))
+    return {"rows": rows, "redis_answered": redis}
+
+
+def _load_row(
+    config: StreamBenchConfig, fixtures: _LoadFixtures, workdir: Path, workers: int, broker_url: str
+) -> dict[str, Any]:
+    """One server (``workers`` processes on ``broker_url``) under the devices, dashboards and a stalled watcher."""
+    import websockets
+
+    from app.bench.http import Server
+
     rng = np.random.default_rng(config.seed)
-    bodies = _measurement_bodies(leds, rng, 64)
-    base = f"ws://127.0.0.1:{port}/v1"
+    bodies = _measurement_bodies(fixtures.leds, rng, 64)
     reply_ms: list[float] = []
     watch_ms: list[float] = []
     received = [0] * config.dashboards
     dropped = [0] * config.dashboards
+    sent = 0
     fixes = 0
+    stalled_dropped: int | None = None
+    headers_device = {"X-API-Key": fixtures.device_key}
+    headers_viewer = {"X-API-Key": fixtures.viewer_key}
+    subscribe = json.dumps(
+        {"event": "subscribe", "topic": "location_updates", "params": {"venue_id": fixtures.venue_id}}
+    )
 
-    async def device(index: int) -> None:
-        nonlocal fixes
-        url = f"{base}/venues/{venue_id}/stream?device_id=bench-{index}"
-        async with websockets.connect(url, additional_headers={"X-API-Key": device_key}) as ws:
+    async def device(base: str, index: int, t_end: float) -> None:
+        nonlocal fixes, sent
+        url = f"{base}/venues/{fixtures.venue_id}/stream?device_id=bench-{index}"
+        async with websockets.connect(url, additional_headers=headers_device, max_queue=None) as ws:
             period = 1.0 / config.rate_hz
-            start = time.perf_counter() + (index % 10) * period / 10
+            due = time.perf_counter() + (index % 10) * period / 10
             k = 0
             while True:
-                due = start + k * period
-                if due - start > config.duration_s:
-                    return
+                # a device sends at its rate; one that falls behind sends its next as soon as it has its reply
+                # (one message in flight, no catch-up burst); the run ends on the wall clock
                 await asyncio.sleep(max(0.0, due - time.perf_counter()))
-                sent = time.perf_counter()
+                start = time.perf_counter()
+                if start > t_end:
+                    return
                 await ws.send(bodies[(index + k) % len(bodies)])
+                sent += 1
                 reply = json.loads(await ws.recv())
-                reply_ms.append((time.perf_counter() - sent) * 1000.0)
+                reply_ms.append((time.perf_counter() - start) * 1000.0)
                 fixes += reply.get("type") == "fix"
                 k += 1
+                due = max(due + period, time.perf_counter())
 
-    async def dashboard(index: int, stop: asyncio.Event) -> None:
-        async with websockets.connect(f"{base}/ws", additional_headers={"X-API-Key": viewer_key}) as ws:
-            await ws.send(
-                json.dumps(
-                    {"event": "subscribe", "topic": "location_updates", "params": {"venue_id": venue_id}}
-                )
-            )
+    async def dashboard(base: str, index: int, stop: asyncio.Event, ready: asyncio.Event) -> None:
+        async with websockets.connect(f"{base}/ws", additional_headers=headers_viewer, max_queue=None) as ws:
+            await ws.send(subscribe)
             await ws.recv()
             ready.set()
             while not stop.is_set():
@@ -172,52 +223,87 @@ def bench_load(config: StreamBenchConfig, workdir: Path) -> dict[str, Any]:
                 now = datetime.now().astimezone()
                 message = json.loads(raw)
                 for location in message.get("payload", []):
-                    sent = datetime.fromisoformat(location["timestamp_sent"])
-                    watch_ms.append((now - sent).total_seconds() * 1000.0)
+                    sent_at = datetime.fromisoformat(location["timestamp_sent"])
+                    watch_ms.append((now - sent_at).total_seconds() * 1000.0)
                     received[index] += 1
                 dropped[index] = message.get("params", {}).get("dropped", dropped[index])
 
-    async def main() -> float:
+    async def stalled(base: str, stop: asyncio.Event, ready: asyncio.Event) -> int:
+        """A watcher that subscribes and then reads nothing until the end; returns the drops it is told of."""
+        async with websockets.connect(f"{base}/ws", additional_headers=headers_viewer, max_queue=1) as ws:
+            await ws.send(subscribe)
+            await ws.recv()
+            ready.set()
+            await stop.wait()
+            told = 0
+            deadline = time.perf_counter() + 5.0
+            while time.perf_counter() < deadline:  # the backlog, then the messages that carry the count
+                try:
+                    message = json.loads(await asyncio.wait_for(ws.recv(), 0.5))
+                except TimeoutError:
+                    break
+                told = max(told, int(message.get("params", {}).get("dropped", 0)))
+            return told
+
+    async def main(base: str) -> tuple[float, int]:
         stop = asyncio.Event()
-        watchers = [asyncio.create_task(dashboard(i, stop)) for i in range(config.dashboards)]
-        await asyncio.wait_for(ready.wait(), 10)
-        await asyncio.sleep(0.3)  # every dashboard subscribed
+        readies = [asyncio.Event() for _ in range(config.dashboards + 1)]
+        watchers = [
+            asyncio.create_task(dashboard(base, i, stop, readies[i])) for i in range(config.dashboards)
+        ]
+        slow = asyncio.create_task(stalled(base, stop, readies[-1]))
+        await asyncio.wait_for(asyncio.gather(*(r.wait() for r in readies)), 20)
+        await asyncio.sleep(0.3)  # every subscription is live (and on Redis, every worker's reader)
         t0 = time.perf_counter()
-        await asyncio.gather(*(device(i) for i in range(config.devices)))
+        await asyncio.gather(*(device(base, i, t0 + config.duration_s) for i in range(config.devices)))
         elapsed = time.perf_counter() - t0
         await asyncio.sleep(1.0)  # the last updates reach the dashboards
         stop.set()
         await asyncio.gather(*watchers)
-        return elapsed
+        return elapsed, await slow
 
-    ready = asyncio.Event()
-    try:
-        elapsed = asyncio.run(main())
-    finally:
-        server.should_exit = True
-        thread.join(timeout=10)
+    env = {"VLP_BROKER_URL": broker_url, "VLP_RATE_LIMIT_PER_MINUTE": "0"}
+    with Server(workers, fixtures.database_url, workdir, None, extra_env=env) as server:
+        assert server.process is not None
+        base = f"ws://127.0.0.1:{server.port}/v1"
+        cpu_before, client_before = _group_cpu_s(server.process.pid), time.process_time()
+        elapsed, stalled_dropped = asyncio.run(main(base))
+        server_cpu_s = _group_cpu_s(server.process.pid) - cpu_before
+        client_cpu_s = time.process_time() - client_before
     offered = config.devices * config.rate_hz
     return {
+        "workers": workers, "broker": broker_url.split(":", 1)[0],
         "devices": config.devices, "rate_hz": config.rate_hz, "dashboards": config.dashboards,
         "offered_fixes_s": offered, "served_fixes_s": fixes / elapsed if elapsed > 0 else None, "fixes": fixes,
-        "reply_ms": summarize(reply_ms), "dashboard_latency_ms": summarize(watch_ms),
+        "sent": sent, "reply_ms": summarize(reply_ms), "dashboard_latency_ms": summarize(watch_ms),
         "p99_dashboard_latency_ms": float(np.percentile(watch_ms, 99)) if watch_ms else None,
         "updates_per_dashboard": summarize([float(r) for r in received]), "drops": int(sum(dropped)),
+        "stalled_watcher_drops": stalled_dropped,
+        "server_cpu_ms_per_fix": server_cpu_s * 1000.0 / fixes if fixes else None,
+        "client_cpu_ms_per_fix": client_cpu_s * 1000.0 / fixes if fixes else None,
     }  # fmt: skip
 
 
 def render_load(section: dict[str, Any]) -> str:
-    row = [
-        section["devices"], fmt(section["rate_hz"], 1, 0), section["dashboards"], fmt(section["offered_fixes_s"], 1, 0),
-        fmt(section["served_fixes_s"], 1, 0), fmt(section["reply_ms"]["median"], 1, 1), fmt(section["reply_ms"]["p95"], 1, 1),
-        fmt(section["dashboard_latency_ms"]["median"], 1, 1), fmt(section["p99_dashboard_latency_ms"], 1, 1),
-        fmt(section["updates_per_dashboard"]["median"], 1, 0), section["drops"],
+    rows = [
+        [
+            row["workers"], row["broker"], row["devices"], fmt(row["rate_hz"], 1, 0), row["dashboards"],
+            fmt(row["offered_fixes_s"], 1, 0), fmt(row["served_fixes_s"], 1, 0), fmt(row["reply_ms"]["median"], 1, 1),
+            fmt(row["reply_ms"]["p95"], 1, 1), fmt(row["dashboard_latency_ms"]["median"], 1, 1),
+            fmt(row["p99_dashboard_latency_ms"], 1, 1), fmt(row["updates_per_dashboard"]["median"], 1, 0),
+            row["drops"], row["stalled_watcher_drops"], fmt(row["server_cpu_ms_per_fix"], 1, 2),
+            fmt(row["client_cpu_ms_per_fix"], 1, 2),
+        ]
+        for row in section["rows"]
     ]  # fmt: skip
+    note = "" if section.get("redis_answered", True) else " (no Redis answered: no two-worker row)"
     return table(
-        "Stream load: photodiode device streams and dashboards, one process, embedded broker",
-        ["devices", "Hz each", "dashboards", "offered fixes/s", "served fixes/s", "reply ms median", "reply ms p95",
-         "dashboard ms median", "dashboard ms p99", "updates per dashboard", "drops"],
-        [row],
+        "Stream load: photodiode device streams and dashboards against `vlp serve` (SQLite); the load generator "
+        f"runs in its own process on the same cores{note}",
+        ["workers", "broker", "devices", "Hz each", "dashboards", "offered fixes/s", "served fixes/s",
+         "reply ms median", "reply ms p95", "dashboard ms median", "dashboard ms p99", "updates per dashboard",
+         "drops (healthy)", "drops (stalled watcher)", "server CPU ms/fix", "client CPU ms/fix"],
+        rows,
     )  # fmt: skip
 
 

@@ -82,6 +82,18 @@ class Subscription:
                 return None
         return self.queue.popleft()
 
+    async def get_batch(self, limit: int) -> list[dict[str, Any]]:
+        """The next message and every message already queued behind it, at most ``limit`` (oldest first).
+
+        A watcher that keeps up gets one update per batch; one that falls behind catches up in fewer,
+        larger messages instead of paying a send per update.
+        """
+        first = await self.get()
+        batch = [] if first is None else [first]
+        while self.queue and len(batch) < limit:
+            batch.append(self.queue.popleft())
+        return batch
+
 
 class Broker:
     """Publish location updates, subscribe to a venue's, read recent history (module docstring)."""

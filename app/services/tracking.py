@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from app.algorithms.fix import Fix, horizontal_radius_95_m
+from app.algorithms.fix import Fix, horizontal_positive_definite, horizontal_radius_95_m
 from app.algorithms.tracking.kalman import (
     StepResult,
     TrackerParams,
@@ -34,6 +34,9 @@ from app.errors import InvalidInput
 
 #: the covariance given to an ambiguous fix's candidates (they carry none): a 95 % radius of ~0.5 m
 CANDIDATE_SIGMA_M = 0.2
+
+#: worker threads that device streams' solves share per process (app.main's limiter)
+STREAM_SOLVE_THREADS = 2
 
 
 @dataclass(frozen=True)
@@ -105,7 +108,7 @@ def _usable_covariance(covariance: Any) -> np.ndarray | None:
     if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
         return None
     cov = 0.5 * (cov + cov.T)
-    if not np.linalg.eigvalsh(cov[:2, :2])[0] > 0:
+    if not horizontal_positive_definite(cov):
         return None
     cov[2, 2] = max(cov[2, 2], 0.0)
     return cov

@@ -15,11 +15,12 @@ def test_stream_bench_smoke(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["bench", "stream", "--smoke", "--out", str(out)])
     assert result.exit_code == 0, result.output
     data = json.loads(out.read_text())
-    load = data["load"]
-    # every offered fix was served and reached the one dashboard (3 devices × 5 Hz × 1 s)
-    assert (
-        load["fixes"] >= 15
-        and load["updates_per_dashboard"]["median"] >= load["fixes"]
-        and load["drops"] == 0
-    )
+    rows = data["load"]["rows"]
+    # one worker on the embedded broker, and two sharing Redis when this machine runs one
+    assert [row["broker"] for row in rows][:1] == ["memory"]
+    for load in rows:
+        # every fix was answered and reached the healthy dashboard (3 devices × 5 Hz × 1 s, one in flight each)
+        assert load["fixes"] == load["sent"] >= 10, load
+        assert load["updates_per_dashboard"]["median"] >= load["fixes"] and load["drops"] == 0
+        assert load["server_cpu_ms_per_fix"] > 0 and load["stalled_watcher_drops"] is not None
     assert data["tracking"]["epochs"] == 300 and data["tracking"]["raw_error_m"]["n"] > 0

@@ -46,7 +46,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.stats import chi2
+
+from app.algorithms.fix import horizontal_positive_definite
 
 FloatArray = NDArray[np.float64]
 
@@ -83,7 +84,9 @@ class TrackerParams:
     @property
     def gate_d2(self) -> float:
         """The Mahalanobis gate on d² (χ²(2) quantile at 1 − ``gate_p_value``)."""
-        return float(chi2.isf(self.gate_p_value, 2))
+        # χ²(2) survival function: P(d² > g) = exp(−g/2), so the quantile is g = −2 ln p (closed form; the
+        # generic scipy.stats quantile cost ~half of a tracked stream fix's filter time)
+        return -2.0 * math.log(self.gate_p_value)
 
 
 @dataclass(frozen=True)
@@ -173,7 +176,7 @@ def _check_fix(position_m: ArrayLike, covariance_m2: ArrayLike) -> tuple[FloatAr
     r = np.asarray(covariance_m2, dtype=float)
     if p.shape != (3,) or r.shape != (3, 3) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(r))):
         raise ValueError("a fix needs a finite position (3,) and covariance (3, 3)")
-    if not (np.linalg.eigvalsh(r[:2, :2])[0] > 0 and r[2, 2] >= 0):
+    if not (horizontal_positive_definite(r) and r[2, 2] >= 0):
         raise ValueError("a fix's horizontal covariance must be positive definite and its z variance ≥ 0")
     return p, r
 

@@ -11,8 +11,9 @@
 * ``WS /v1/ws`` — watchers (role ``viewer``), omlox hub style: ``{"event": "subscribe", "topic":
   "location_updates", "params": {"venue_id", "device_id"?, "bbox"?: [x0, y0, x1, y1]}}`` →
   ``{"event": "subscribed", "topic", "subscription_id"}``; updates arrive as ``{"event": "message", "topic",
-  "subscription_id", "payload": [<Location>], "params": {"dropped": n}}``; ``{"event": "unsubscribe",
-  "subscription_id"}`` ends one.
+  "subscription_id", "payload": [<Location>, …], "params": {"dropped": n}}`` — one update, or every update
+  queued for a watcher that fell behind (up to :data:`WATCH_BATCH`, oldest first); ``{"event":
+  "unsubscribe", "subscription_id"}`` ends one.
 * ``GET /v1/venues/{venue_id}/events`` — the same updates as Server-Sent Events (``event:
   location_updates``), filters ``device_id`` and ``bbox``.
 
@@ -58,6 +59,8 @@ router = APIRouter(tags=["live"])
 SSE_HEARTBEAT_S = 15.0
 #: how long a WebSocket client has to authenticate in its first message
 AUTH_TIMEOUT_S = 10.0
+#: at most this many location updates in one watcher message (the ones queued by the time it is sent)
+WATCH_BATCH = 100
 
 
 def _location_filter(device_id: str | None, bbox: list[float] | None) -> Any:
@@ -220,10 +223,11 @@ async def watch(websocket: WebSocket) -> None:
 
     async def pump(sid: int, subscription: Subscription) -> None:
         while True:
-            message = await subscription.get()
-            if message is not None:
+            # omlox's wrapper carries a payload array: the updates queued by now go out in one message
+            batch = await subscription.get_batch(WATCH_BATCH)
+            if batch:
                 await outbox.put({"event": "message", "topic": "location_updates", "subscription_id": sid,
-                                  "payload": [message], "params": {"dropped": subscription.dropped}})  # fmt: skip
+                                  "payload": batch, "params": {"dropped": subscription.dropped}})  # fmt: skip
 
     async def sender() -> None:
         while True:
@@ -308,17 +312,20 @@ async def device_stream(
         return str(raw.get("text") or "")
 
     async def solve_and_reply(solve: Callable[[], Fix]) -> None:
-        def run() -> tuple[Any, Any]:
+        def run(seq: int) -> str:
             fix = solve()
             location = tracking.publish_fix(app.state.broker, tracks, venue_id, fix)
-            return FixRead.from_fix(fix).model_dump(mode="json"), location
+            # the reply is encoded in the worker thread, the fix by pydantic's own JSON encoder: a dict dump
+            # plus json.dumps cost 0.25 ms of a streamed fix's ~2 ms, this a fifth of that
+            fix_json = FixRead.from_fix(fix).model_dump_json()
+            return f'{{"type":"fix","seq":{seq},"fix":{fix_json},"location":{json.dumps(location)}}}'
 
         try:
-            fix_json, location = await anyio.to_thread.run_sync(run)
+            reply = await anyio.to_thread.run_sync(run, seq, limiter=app.state.stream_solves)
         except VlpError as error:
             await reply_error(status_for(error), error.detail)
             return
-        await websocket.send_json({"type": "fix", "seq": seq, "fix": fix_json, "location": location})
+        await websocket.send_text(reply)
 
     try:
         while True:
