@@ -12,7 +12,10 @@
 2. **Tracking gain** — the realistic robot runs of ``vlp bench pd --scene realistic`` (five-LED hall, model
    error, drift, tilt, 20 % of epochs with blocked LEDs): raw ``lsq`` fixes against the tracked state of
    :mod:`app.algorithms.tracking.kalman` (forward filter, as a live stream sees it; and the RTS-smoothed
-   batch), and the share of no-fix epochs whose truth lies inside the tracked 95 % ellipse.
+   batch) on the same epochs — those with a raw fix — and, separately, the tracker's error on the no-fix
+   epochs (where raw has nothing to compare) and the share of them whose truth lies inside the tracked 95 %
+   ellipse. The tracker runs at its defaults (σ_a 0.2 m/s², velocity damped over 5 s), chosen on other
+   seeds (7, and the synthetic runs of tests/algorithms/tracking) than this benchmark's.
 """
 
 from __future__ import annotations
@@ -316,8 +319,10 @@ def bench_tracking(config: StreamBenchConfig) -> dict[str, Any]:
     leds, size = pd_sim.five_led_hall(), pd_sim.FIVE_LED_HALL_SIZE_M
     receiver = pd_sim.paper_c_receiver()
     raw_errors: list[float] = []
-    filtered_errors: list[float] = []
+    filtered_errors: list[float] = []  # epochs with a raw fix: the like-for-like comparison
     smoothed_errors: list[float] = []
+    gap_filtered: list[float] = []  # epochs without a raw fix (the tracker alone has an estimate)
+    gap_smoothed: list[float] = []
     gap_inside: list[bool] = []
     epochs = 0
     no_fix = 0
@@ -341,13 +346,15 @@ def bench_tracking(config: StreamBenchConfig) -> dict[str, Any]:
             truth = run.positions_m[k, :2]
             f, s = tracked.filtered[k - offset], tracked.smoothed[k - offset]
             epochs += 1
-            filtered_errors.append(float(np.linalg.norm(f.s[:2] - truth)))
-            smoothed_errors.append(float(np.linalg.norm(s.s[:2] - truth)))
             fix_k = fixes[k]
             if fix_k is not None:
                 raw_errors.append(float(np.linalg.norm(fix_k[:2] - truth)))
+                filtered_errors.append(float(np.linalg.norm(f.s[:2] - truth)))
+                smoothed_errors.append(float(np.linalg.norm(s.s[:2] - truth)))
             else:
                 no_fix += 1
+                gap_filtered.append(float(np.linalg.norm(f.s[:2] - truth)))
+                gap_smoothed.append(float(np.linalg.norm(s.s[:2] - truth)))
                 gap_inside.append(
                     float(np.linalg.norm(f.s[:2] - truth)) <= horizontal_radius_95_m(f.covariance_m2)
                 )
@@ -355,6 +362,7 @@ def bench_tracking(config: StreamBenchConfig) -> dict[str, Any]:
     return {
         "runs": config.tracking_runs, "epochs": epochs, "no_fix_epochs": no_fix,
         "raw_error_m": raw, "tracked_error_m": filt, "smoothed_error_m": smooth,
+        "gap_tracked_error_m": summarize(gap_filtered), "gap_smoothed_error_m": summarize(gap_smoothed),
         "tracked_gain": 1.0 - filt["mean"] / raw["mean"] if raw["mean"] and filt["mean"] is not None else None,
         "smoothed_gain": 1.0 - smooth["mean"] / raw["mean"] if raw["mean"] and smooth["mean"] is not None else None,
         "no_fix_coverage": float(np.mean(gap_inside)) if gap_inside else None,
@@ -369,7 +377,11 @@ def _change(gain: float | None) -> str:
 def render_tracking(section: dict[str, Any]) -> str:
     rows = []
     for label, key in (("raw lsq fixes", "raw_error_m"), ("tracked (forward filter)", "tracked_error_m"),
-                       ("smoothed (RTS, batch)", "smoothed_error_m")):  # fmt: skip
+                       ("smoothed (RTS, batch)", "smoothed_error_m"),
+                       ("no-fix epochs: tracked", "gap_tracked_error_m"),
+                       ("no-fix epochs: smoothed", "gap_smoothed_error_m")):  # fmt: skip
+        if key not in section:
+            continue
         e = section[key]
         rows.append(
             [
@@ -383,9 +395,10 @@ def render_tracking(section: dict[str, Any]) -> str:
         )
     return table(
         f"Tracking gain on realistic robot runs ({section['runs']} × {pd_realistic.EPOCHS_PER_RUN} epochs, "
-        f"{section['no_fix_epochs']} without a fix): mean error {_change(section['tracked_gain'])} tracked, "
-        f"{_change(section['smoothed_gain'])} smoothed, against the raw fixes; truth inside the tracked 95 % radius on no-fix "
-        f"epochs: {fmt(section['no_fix_coverage'], 100, 0)} %; errors in cm",
+        f"{section['no_fix_epochs']} without a fix): on the epochs with a raw fix, mean error "
+        f"{_change(section['tracked_gain'])} tracked, {_change(section['smoothed_gain'])} smoothed, against the raw "
+        f"fixes; truth inside the tracked 95 % radius on no-fix epochs: {fmt(section['no_fix_coverage'], 100, 0)} %; "
+        "errors in cm",
         ["estimate", "n", "mean", "median", "95 %", "max"],
         rows,
     )

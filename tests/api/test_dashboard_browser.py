@@ -83,12 +83,14 @@ def test_the_dashboard_shows_the_venue_and_a_device_streamed_in(
             assert response.status_code == 200, response.text
             fix = response.json()
             assert fix["position"] is not None, fix
-            row = page.wait_for_selector(f"#devices tbody tr:has-text('{device}')", timeout=WAIT_MS)
-            assert row is not None
-            cells = row.query_selector_all("td")
-            assert len(cells) == 3 and cells[0].inner_text() == device
+            # the list is rebuilt every second (ages): locators re-find the row instead of holding a stale node
+            row = page.locator("#devices tbody tr", has_text=device)
+            row.wait_for(timeout=WAIT_MS)
+            cells = row.locator("td")
+            assert cells.count() == 3 and cells.nth(0).inner_text() == device
             # the ±95 % cell shows the tracked location's accuracy radius, in metres
-            assert re.fullmatch(r"\d+\.\d\d m", cells[2].inner_text()), cells[2].inner_text()
+            accuracy = cells.nth(2).inner_text()
+            assert re.fullmatch(r"\d+\.\d\d m", accuracy), accuracy
             # the map is drawn: the device's marker leaves non-background pixels on the canvas
             drawn = page.evaluate(
                 """() => { const c = document.querySelector('#map'); const g = c.getContext('2d');

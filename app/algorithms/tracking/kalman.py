@@ -8,6 +8,14 @@ Motion (white-acceleration model, Bar-Shalom et al. 2001 §6.3.2): over Δt,
 
     s' = F s,   F = [[I, Δt I], [0, I]],   Q = q [[Δt³/3 I, Δt²/2 I], [Δt²/2 I, Δt I]],   q = σ_a²
 
+or, by default, with the velocity damped over τ = :attr:`TrackerParams.velocity_time_constant_s` (5 s: a
+robot or cart holds its velocity for a few seconds) — an Ornstein–Uhlenbeck velocity driven by the same q
+(Singer 1970's model one derivative down): F = [[I, τ(1 − a) I], [0, a I]], a = e^(−Δt/τ), with the
+exact Q of :func:`_transition`. A gap without fixes is then bridged by a move of at most ~τ·v rather than
+a straight-line extrapolation: on the realistic robot runs a wrong fix's velocity, extrapolated through a
+gap, had carried tracks 3–9 m off; on the 5 Hz synthetic runs below, τ = 5 s gains 36–39 % (35–38 %
+without) with the same gap coverage.
+
 with σ_a the horizontal acceleration noise (:attr:`TrackerParams.accel_sigma_m_s2`, default 0.2 m/s²: a robot
 or cart at 0.3 m/s turning at 10–20°/s accelerates by ~0.1 m/s²; a walker is nearer 0.5–1 m/s² and should
 say so). On simulated robot runs (5 Hz fixes of 10 cm σ) 0.2 m/s² cut the mean error by 35–38 % and held the
@@ -47,7 +55,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from app.algorithms.fix import horizontal_positive_definite
+from app.algorithms.fix import horizontal_positive_definite, horizontal_radius_95_m
 
 FloatArray = NDArray[np.float64]
 
@@ -68,6 +76,11 @@ class TrackerParams:
     restart_speed_m_s: float = 2.0
     max_gap_s: float = 30.0  #: without an accepted fix for longer, the track restarts
     initial_speed_sigma_m_s: float = 1.0  #: σ of each velocity component at a new track
+    #: τ of a damped velocity (s): the velocity an Ornstein–Uhlenbeck process forgetting itself over τ, so a
+    #: gap is bridged by a move of at most ~τ·v instead of a straight extrapolation; None = white acceleration
+    velocity_time_constant_s: float | None = 5.0
+    #: a fix whose 95 % horizontal radius exceeds this (m) is treated as no fix: it cannot start or move a track
+    max_fix_radius_m: float = 25.0
 
     def __post_init__(self) -> None:
         if not (
@@ -134,12 +147,29 @@ class StepResult:
     note: str | None = None
 
 
-def _transition(dt: float, q: float) -> tuple[FloatArray, FloatArray]:
-    """F and Q of the white-acceleration model over dt (module docstring)."""
+def _transition(dt: float, q: float, tau_s: float | None = None) -> tuple[FloatArray, FloatArray]:
+    """F and Q over dt (module docstring): white acceleration of spectral density q (m²/s³), or with
+    ``tau_s`` the velocity an Ornstein–Uhlenbeck process that forgets itself over τ."""
     f = np.eye(4)
-    f[0, 2] = f[1, 3] = dt
-    q11, q12, q22 = dt**3 / 3.0, dt**2 / 2.0, dt
-    qm = q * np.array([[q11, 0, q12, 0], [0, q11, 0, q12], [q12, 0, q22, 0], [0, q12, 0, q22]])
+    if tau_s is None:
+        f[0, 2] = f[1, 3] = dt
+        q11, q12, q22 = dt**3 / 3.0, dt**2 / 2.0, dt
+        qm = q * np.array([[q11, 0, q12, 0], [0, q11, 0, q12], [q12, 0, q22, 0], [0, q12, 0, q22]])
+        return f, qm
+    # integrated OU velocity (Singer 1970's model one order down): v' = a v, x' = x + τ(1 − a) v, a = e^(−Δt/τ);
+    # exact Q with the same q, i.e. a stationary speed variance σ_v² = q τ / 2 per axis:
+    # Q_vv = σ_v²(1 − a²), Q_xv = σ_v² τ (1 − a)², Q_xx = σ_v² τ² (2Δt/τ − 3 + 4a − a²); τ → ∞ gives the above
+    x = dt / tau_s
+    a, one_minus_a = math.exp(-x), -math.expm1(-x)
+    f[0, 2] = f[1, 3] = tau_s * one_minus_a
+    f[2, 2] = f[3, 3] = a
+    var_v = 0.5 * q * tau_s
+    # 2x − 3 + 4a − a² cancels to (2/3)x³ for small x: its series there (next term −x⁶/12, relative 1e-8 at 0.01)
+    g = (2.0 * x - 3.0 + 4.0 * a - a * a) if x > 0.01 else x**3 * (2.0 / 3.0 - x / 2.0 + 7.0 * x * x / 30.0)
+    q11 = var_v * tau_s * tau_s * g
+    q12 = var_v * tau_s * one_minus_a**2
+    q22 = var_v * -math.expm1(-2.0 * x)
+    qm = np.array([[q11, 0, q12, 0], [0, q11, 0, q12], [q12, 0, q22, 0], [0, q12, 0, q22]])
     return f, qm
 
 
@@ -163,7 +193,7 @@ def predict(state: TrackState, t_s: float, params: TrackerParams = TrackerParams
         raise ValueError(f"t_s must not precede the state's time ({t_s} < {state.t_s})")
     if dt == 0:
         return state
-    f, q = _transition(dt, params.accel_sigma_m_s2**2)
+    f, q = _transition(dt, params.accel_sigma_m_s2**2, params.velocity_time_constant_s)
     P = f @ state.P @ f.T + q
     return replace(
         state, t_s=float(t_s), s=f @ state.s, P=0.5 * (P + P.T),
@@ -260,6 +290,11 @@ def step(
     candidate (ambiguous no-fixes carry none; the caller states one, e.g. from the pipeline's accuracy).
     """
     have_fix = position_m is not None and covariance_m2 is not None
+    if have_fix and horizontal_radius_95_m(covariance_m2) > params.max_fix_radius_m:  # type: ignore[arg-type]
+        # a fix this vague says nothing a track can use (a solver's near-singular covariance, σ of 10⁵ m
+        # along a line of LEDs, once started a track whose state then ran off by kilometres): a no-fix here
+        have_fix = False
+        position_m = covariance_m2 = None
     stale = state is not None and (
         float(t_s) - state.last_fix_t_s > params.max_gap_s
         or (
@@ -366,7 +401,7 @@ def rts_smooth(
             out.insert(0, cur)  # the next epoch restarted the track: no smoothing across it
             continue
         dt = nxt_prior.t_s - cur.t_s
-        f, _ = _transition(dt, params.accel_sigma_m_s2**2)
+        f, _ = _transition(dt, params.accel_sigma_m_s2**2, params.velocity_time_constant_s)
         C = cur.P @ f.T @ np.linalg.inv(nxt_prior.P)
         s = cur.s + C @ (nxt_smooth.s - nxt_prior.s)
         P = cur.P + C @ (nxt_smooth.P - nxt_prior.P) @ C.T

@@ -49,11 +49,19 @@ class TrackRequest(InputModel):
     points: list[TrackPointIn] = Field(min_length=1, max_length=MAX_TRACK_POINTS)
     accel_sigma_m_s2: float = Field(
         TrackerParams().accel_sigma_m_s2, gt=0, le=20,
-        description="White-acceleration σ of the motion model (m/s²): 0.2 robots and carts, 0.5–1 walkers.",
+        description="Acceleration σ of the motion model (m/s²): 0.2 robots and carts, 0.5–1 walkers.",
+    )  # fmt: skip
+    velocity_time_constant_s: float | None = Field(
+        TrackerParams().velocity_time_constant_s, gt=0, le=3600,
+        description="How long the device holds its velocity (s): the velocity is damped over this time, so "
+        "a gap without fixes is bridged by a bounded move; null for a constant-velocity (white-acceleration) "
+        "model.",
     )  # fmt: skip
 
     def tracker_params(self) -> TrackerParams:
-        return TrackerParams(accel_sigma_m_s2=self.accel_sigma_m_s2)
+        return TrackerParams(
+            accel_sigma_m_s2=self.accel_sigma_m_s2, velocity_time_constant_s=self.velocity_time_constant_s
+        )
 
 
 class SmoothedPointRead(BaseModel):

@@ -107,3 +107,41 @@ def test_scattered_wrong_fixes_never_restart_the_track_but_agreeing_ones_do():
     for k in range(15, 20):
         state = step(state, 0.2 * k, position_m=[2.0, 2.5, 0.3], covariance_m2=cov).state
     assert np.linalg.norm(state.position_m[:2] - [2.0, 2.5]) < 0.05
+
+
+def test_a_fix_too_vague_to_locate_anything_neither_starts_nor_moves_a_track():
+    # a solver's near-singular covariance (σ ≈ 10⁵ m along a line of LEDs, seen on the realistic robot
+    # runs) once started a track whose state then ran off by kilometres: it is a no-fix to the tracker
+    vague = np.diag([1e10, 1e9, 0.0])
+    assert step(None, 0.0, position_m=[2.7, 0.9, 0.3], covariance_m2=vague) is None
+    state = step(None, 0.0, position_m=[1.0, 1.0, 0.3], covariance_m2=np.diag([0.01, 0.01, 0.0])).state
+    result = step(state, 1.0, position_m=[2.7, 0.9, 0.3], covariance_m2=vague)
+    assert not result.used_fix and np.linalg.norm(result.state.s[:2] - [1.0, 1.0]) < 1e-9
+
+
+def test_a_damped_velocity_bridges_a_long_gap_with_a_bounded_move():
+    """5 Hz fixes of a device at 0.5 m/s along x for 10 s, then 20 s without any (it stopped, unseen).
+
+    A constant-velocity track extrapolates the whole gap (10 m); damped over τ = 5 s it moves at most
+    τ·v = 2.5 m past the last fix, and the truth stays inside its 95 % ellipse either way (honest P).
+    """
+    cov = np.diag([0.01, 0.01, 0.0])
+    rng = np.random.default_rng(12)
+    for tau, most_m in ((5.0, 2.6), (None, 11.0)):
+        params = TrackerParams(velocity_time_constant_s=tau)
+        state = None
+        for k in range(51):
+            truth = [0.5 * 0.2 * k, 0.0, 0.3]
+            noisy = np.add(truth, [*rng.normal(0.0, 0.1, 2), 0.0])
+            state = step(state, 0.2 * k, position_m=noisy, covariance_m2=cov, params=params).state
+        assert state is not None
+        later = predict(state, 30.0, params)
+        moved = float(later.s[0] - state.s[0])
+        assert 0.0 < moved <= most_m, (tau, moved)
+        stopped_at = np.array([5.0, 0.0])
+        nu = stopped_at - later.s[:2]
+        assert float(nu @ np.linalg.solve(later.P[:2, :2], nu)) <= 5.991, tau
+    # τ → ∞ is the white-acceleration model
+    white = predict(state, 31.0, TrackerParams(velocity_time_constant_s=None))
+    long_tau = predict(state, 31.0, TrackerParams(velocity_time_constant_s=1e9))
+    assert np.allclose(white.s, long_tau.s, atol=1e-6) and np.allclose(white.P, long_tau.P, rtol=1e-5)
