@@ -225,6 +225,13 @@ class Settings(BaseSettings):
         "connection closed. 30 s needs 18 Mbit/s for a 64 MiB upload, 1.3 Mbit/s for a 5 MB photo.",
     )
 
+    stream_solve_threads: int = Field(
+        2,
+        ge=1,
+        le=64,
+        description="Worker threads per process that device streams' solves (photodiode, camera, stereo) share. "
+        "The work is CPU-bound Python and numpy: threads beyond the cores only add GIL hand-offs.",
+    )
     ws_per_message_deflate: bool = Field(
         False,
         description="`vlp serve`: offer WebSocket permessage-deflate compression. Off by default: stream "

@@ -33,7 +33,7 @@ from app.services.broker import make_broker
 from app.services.provisioning import ProvisioningRunner
 from app.services.rate_limits import make_rate_limiter
 from app.services.snapshots import VenueSnapshotCache
-from app.services.tracking import STREAM_SOLVE_THREADS, DeviceTracks
+from app.services.tracking import DeviceTracks
 
 logger = logging.getLogger("app")
 
@@ -77,9 +77,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.snapshots = snapshots
         broker.add_control_listener(lambda message: _forget_changed_venue(snapshots, message))
         app.state.tracks = DeviceTracks()
-        # device streams' solves share this many worker threads: the work is CPU-bound Python and numpy, so
-        # threads beyond the cores only add GIL hand-offs (a stream of 200 devices otherwise had 40 solving)
-        app.state.stream_solves = anyio.CapacityLimiter(STREAM_SOLVE_THREADS)
+        # device streams' solves share a few worker threads (VLP_STREAM_SOLVE_THREADS): without a limit, a
+        # stream of 200 devices had anyio's default 40 threads solving at once, handing the GIL around
+        app.state.stream_solves = anyio.CapacityLimiter(settings.stream_solve_threads)
         # provisioning workers; the sweep resumes jobs a stopped worker left (here or on another replica)
         provisioning = ProvisioningRunner(app.state.session_factory, settings)
         provisioning.start()

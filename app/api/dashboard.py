@@ -35,27 +35,31 @@ PAGE = """<!doctype html>
 </div>
 <div id="main"><canvas id="map"></canvas></div>
 <script>
-const $=s=>document.querySelector(s); const state={venue:null,leds:[],paths:null,devices:{},selected:null,route:null,ws:null};
+const $=s=>document.querySelector(s); const state={venue:null,leds:[],paths:null,devices:Object.create(null),selected:null,route:null,ws:null};
 const keyInput=$('#key'); keyInput.value=sessionStorage.getItem('vlpKey')||'';
 function hdr(){return {'X-API-Key':keyInput.value,'Content-Type':'application/json'}}
 async function api(path,opts={}){const r=await fetch('/v1'+path,{...opts,headers:hdr()});if(!r.ok)throw new Error((await r.json()).detail||r.status);return r.json()}
-let loadedKey=null;
-async function loadVenues(){if(keyInput.value===loadedKey)return;loadedKey=keyInput.value;sessionStorage.setItem('vlpKey',keyInput.value);
- try{const v=await api('/venues');const sel=$('#venue'),keep=sel.value;sel.innerHTML='';
+let loadedKey=null,loadGen=0,pickGen=0;
+// each load/pick has a generation: a slower, older answer never overwrites a newer choice
+async function loadVenues(){if(keyInput.value===loadedKey)return;const gen=++loadGen;loadedKey=keyInput.value;sessionStorage.setItem('vlpKey',keyInput.value);
+ try{const v=await api('/venues');if(gen!==loadGen)return;const sel=$('#venue'),keep=sel.value;sel.innerHTML='';
   for(const x of v.items){const o=document.createElement('option');o.value=x.id;o.textContent=x.name;sel.appendChild(o)}
   if(v.items.some(x=>String(x.id)===keep))sel.value=keep;
-  await pickVenue()}catch(e){loadedKey=null;$('#status').textContent='error: '+e.message}}
-async function pickVenue(){const id=+$('#venue').value;state.venue=(await api('/venues/'+id));
- state.leds=(await api('/venues/'+id+'/leds')).leds;try{state.paths=await api('/venues/'+id+'/paths')}catch(e){state.paths=null}
- state.devices={};state.route=null;
- for(const d of (await api('/venues/'+id+'/devices')).devices){state.devices[d.device_id]={last:d.last,trail:d.trail.map(t=>t.position&&t.position.coordinates).filter(Boolean)}}
+  await pickVenue()}catch(e){if(gen===loadGen){loadedKey=null;$('#status').textContent='error: '+e.message}}}
+async function pickVenue(){const gen=++pickGen,id=+$('#venue').value;
+ const venue=await api('/venues/'+id);if(gen!==pickGen)return;
+ const leds=(await api('/venues/'+id+'/leds')).leds;if(gen!==pickGen)return;
+ let paths=null;try{paths=await api('/venues/'+id+'/paths')}catch(e){paths=null}if(gen!==pickGen)return;
+ const listed=(await api('/venues/'+id+'/devices')).devices;if(gen!==pickGen)return;
+ state.venue=venue;state.leds=leds;state.paths=paths;state.devices=Object.create(null);state.route=null;state.selected=null;
+ for(const d of listed){state.devices[d.device_id]={last:d.last,trail:d.trail.map(t=>t.position&&t.position.coordinates).filter(Boolean)}}
  connect(id);draw();renderList()}
 function connect(id){if(state.ws)state.ws.close();const ws=new WebSocket((location.protocol==='https:'?'wss://':'ws://')+location.host+'/v1/ws');state.ws=ws;
  ws.onopen=()=>{ws.send(JSON.stringify({event:'auth',api_key:keyInput.value}));ws.send(JSON.stringify({event:'subscribe',topic:'location_updates',params:{venue_id:id}}))};
- ws.onmessage=e=>{const m=JSON.parse(e.data);if(m.event==='subscribed'){$('#status').textContent='live: '+state.venue.name}
+ ws.onmessage=e=>{if(state.ws!==ws)return;const m=JSON.parse(e.data);if(m.event==='subscribed'){$('#status').textContent='live: '+state.venue.name}
   if(m.event!=='message')return;for(const loc of m.payload){const d=state.devices[loc.provider_id]||(state.devices[loc.provider_id]={trail:[]});
    d.last=loc;if(loc.position){d.trail.push(loc.position.coordinates);if(d.trail.length>200)d.trail.shift()}}draw();renderList()};
- ws.onclose=e=>{$('#status').textContent='disconnected ('+e.code+(e.reason?': '+e.reason:'')+')'}}
+ ws.onclose=e=>{if(state.ws!==ws)return;$('#status').textContent='disconnected ('+e.code+(e.reason?': '+e.reason:'')+')'}}
 function scale(){const c=$('#map'),v=state.venue;const w=c.clientWidth,h=c.clientHeight;c.width=w;c.height=h;
  const s=Math.min((w-40)/v.size_x_m,(h-40)/v.size_y_m);return {c,s,X:x=>20+x*s,Y:y=>h-20-y*s,inv:(px,py)=>[(px-20)/s,(h-20-py)/s]}}
 function draw(){if(!state.venue)return;const {c,s,X,Y}=scale(),g=c.getContext('2d'),v=state.venue;
@@ -75,7 +79,8 @@ function draw(){if(!state.venue)return;const {c,s,X,Y}=scale(),g=c.getContext('2
 function renderList(){const tb=$('#devices tbody');tb.innerHTML='';const now=Date.now();
  for(const [id,d] of Object.entries(state.devices)){const tr=document.createElement('tr');if(id===state.selected)tr.className='sel';
   const age=d.last?((now-Date.parse(d.last.timestamp_generated))/1000).toFixed(0)+' s':'—';
-  tr.innerHTML='<td>'+id+'</td><td>'+age+'</td><td>'+(d.last&&d.last.accuracy?d.last.accuracy.toFixed(2)+' m':'—')+'</td>';
+  // device ids are the devices' own strings: text, never markup
+  for(const text of [id,age,d.last&&d.last.accuracy?d.last.accuracy.toFixed(2)+' m':'—']){const td=document.createElement('td');td.textContent=text;tr.appendChild(td)}
   tr.onclick=()=>{state.selected=id;renderList();draw()};tb.appendChild(tr)}}
 $('#map').onclick=async e=>{if(!state.selected||!state.venue)return;const d=state.devices[state.selected];if(!d.last||!d.last.position)return;
  const {inv}=scale(),r=$('#map').getBoundingClientRect(),[x,y]=inv(e.clientX-r.left,e.clientY-r.top);const [fx,fy]=d.last.position.coordinates;
@@ -90,5 +95,7 @@ keyInput.onchange=loadVenues;$('#venue').onchange=pickVenue;window.onresize=draw
 @router.get("/dashboard", response_class=HTMLResponse)
 def dashboard() -> HTMLResponse:
     """The fleet dashboard page (module docstring); its data calls need a viewer key."""
-    csp = "default-src 'self' 'unsafe-inline'; connect-src 'self' ws: wss:"
+    # connect-src 'self' covers the page's own ws:/wss: origin (CSP Level 3): no other host can be reached,
+    # so even injected script could not send the viewer key elsewhere
+    csp = "default-src 'self' 'unsafe-inline'; connect-src 'self'"
     return HTMLResponse(PAGE, headers={"Cache-Control": "no-cache", "Content-Security-Policy": csp})

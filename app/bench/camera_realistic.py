@@ -363,8 +363,8 @@ def _fix_summary(fixes: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 r > CONFIDENT_FACTOR and e["xy_m"] > CONFIDENT_WRONG_M for r, e in zip(ratios, with_accuracy)
             )
             bounded = [e for e in fixed if e.get("crlb_m")]
-            # efficiency: RMS over the fixes of (3-D error / that fix's Cramér–Rao bound) — 1.0 for an efficient
-            # solver whose noise model is right. Per fix, because the bounds of one group differ by 100×
+            # RMS over the fixes of (3-D error / that fix's Cramér–Rao bound) — 1.0 for an efficient solver whose
+            # noise model is right; above 1 the stated covariance is too optimistic or the solver inefficient. Per fix, because the bounds of one group differ by 100×
             # (a frame without an IMU, two lamps close together): a pooled RMS would be one frame's
             efficiency = (
                 math.sqrt(np.mean([(e["xyz_m"] / e["crlb_m"]) ** 2 for e in bounded])) if bounded else None

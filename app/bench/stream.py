@@ -184,7 +184,6 @@ def _load_row(
     dropped = [0] * config.dashboards
     sent = 0
     fixes = 0
-    stalled_dropped: int | None = None
     headers_device = {"X-API-Key": fixtures.device_key}
     headers_viewer = {"X-API-Key": fixtures.viewer_key}
     subscribe = json.dumps(
@@ -233,7 +232,14 @@ def _load_row(
 
     async def stalled(base: str, stop: asyncio.Event, ready: asyncio.Event) -> int:
         """A watcher that subscribes and then reads nothing until the end; returns the drops it is told of."""
-        async with websockets.connect(f"{base}/ws", additional_headers=headers_viewer, max_queue=1) as ws:
+        # a small receive buffer, as a phone on a poor link has: the server's sends then stall within the run
+        # instead of first filling megabytes of loopback buffers
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        sock.connect(("127.0.0.1", port))
+        async with websockets.connect(
+            f"{base}/ws", additional_headers=headers_viewer, max_queue=1, sock=sock
+        ) as ws:
             await ws.send(subscribe)
             await ws.recv()
             ready.set()
@@ -248,7 +254,7 @@ def _load_row(
                 told = max(told, int(message.get("params", {}).get("dropped", 0)))
             return told
 
-    async def main(base: str) -> tuple[float, int]:
+    async def main(base: str) -> tuple[float, int, float, float]:
         stop = asyncio.Event()
         readies = [asyncio.Event() for _ in range(config.dashboards + 1)]
         watchers = [
@@ -257,22 +263,23 @@ def _load_row(
         slow = asyncio.create_task(stalled(base, stop, readies[-1]))
         await asyncio.wait_for(asyncio.gather(*(r.wait() for r in readies)), 20)
         await asyncio.sleep(0.3)  # every subscription is live (and on Redis, every worker's reader)
+        # CPU is counted over the device phase only (not the set-up, the tail or the stalled watcher's drain)
+        cpu_before, client_before = _group_cpu_s(pgid), time.process_time()
         t0 = time.perf_counter()
         await asyncio.gather(*(device(base, i, t0 + config.duration_s) for i in range(config.devices)))
         elapsed = time.perf_counter() - t0
+        server_cpu_s, client_cpu_s = _group_cpu_s(pgid) - cpu_before, time.process_time() - client_before
         await asyncio.sleep(1.0)  # the last updates reach the dashboards
         stop.set()
         await asyncio.gather(*watchers)
-        return elapsed, await slow
+        return elapsed, await slow, server_cpu_s, client_cpu_s
 
     env = {"VLP_BROKER_URL": broker_url, "VLP_RATE_LIMIT_PER_MINUTE": "0"}
     with Server(workers, fixtures.database_url, workdir, None, extra_env=env) as server:
         assert server.process is not None
-        base = f"ws://127.0.0.1:{server.port}/v1"
-        cpu_before, client_before = _group_cpu_s(server.process.pid), time.process_time()
-        elapsed, stalled_dropped = asyncio.run(main(base))
-        server_cpu_s = _group_cpu_s(server.process.pid) - cpu_before
-        client_cpu_s = time.process_time() - client_before
+        pgid, port = server.process.pid, server.port
+        base = f"ws://127.0.0.1:{port}/v1"
+        elapsed, stalled_dropped, server_cpu_s, client_cpu_s = asyncio.run(main(base))
     offered = config.devices * config.rate_hz
     return {
         "workers": workers, "broker": broker_url.split(":", 1)[0],
@@ -302,7 +309,7 @@ def render_load(section: dict[str, Any]) -> str:
     note = "" if section.get("redis_answered", True) else " (no Redis answered: no two-worker row)"
     return table(
         "Stream load: photodiode device streams and dashboards against `vlp serve` (SQLite); the load generator "
-        f"runs in its own process on the same cores{note}",
+        f"runs in its own process on the same cores; CPU over the streaming phase, Redis's own not counted{note}",
         ["workers", "broker", "devices", "Hz each", "dashboards", "offered fixes/s", "served fixes/s",
          "reply ms median", "reply ms p95", "dashboard ms median", "dashboard ms p99", "updates per dashboard",
          "drops (healthy)", "drops (stalled watcher)", "server CPU ms/fix", "client CPU ms/fix"],

@@ -35,9 +35,6 @@ from app.errors import InvalidInput
 #: the covariance given to an ambiguous fix's candidates (they carry none): a 95 % radius of ~0.5 m
 CANDIDATE_SIGMA_M = 0.2
 
-#: worker threads that device streams' solves share per process (app.main's limiter)
-STREAM_SOLVE_THREADS = 2
-
 
 @dataclass(frozen=True)
 class Tracked:

@@ -65,6 +65,9 @@ def test_the_dashboard_shows_the_venue_and_a_device_streamed_in(
             # graph answers its /paths with 404, which the page expects; any other console error is a failure
             page.on("console", lambda m: errors.append(f"console: {m.text}")
                     if m.type == "error" and not m.text.startswith("Failed to load resource") else None)  # fmt: skip
+            # … and the only failed requests allowed are those 404s (and a route asked of a venue without a graph)
+            page.on("response", lambda r: errors.append(f"HTTP {r.status} {r.url}")
+                    if r.status >= 400 and not (r.status == 404 and r.url.endswith(("/paths", "/routes"))) else None)  # fmt: skip
             page.goto(f"{base}/dashboard")
             assert page.title() == "VLP fleet dashboard"
             # the viewer key goes in the key field (sessionStorage, headers): never into a URL
@@ -76,6 +79,12 @@ def test_the_dashboard_shows_the_venue_and_a_device_streamed_in(
                 "name => document.querySelector('#status').textContent === 'live: ' + name",
                 arg=venue["name"], timeout=WAIT_MS,
             )  # fmt: skip
+            # the key field's change event again (leaving it, re-entering the same key) keeps the chosen venue
+            # (the page once reloaded the list and fell back to the first venue)
+            page.dispatch_event("#key", "change")
+            page.wait_for_timeout(500)
+            assert page.input_value("#venue") == str(venue["id"])
+            assert page.inner_text("#status") == f"live: {venue['name']}"
             # a device's fix, posted over HTTP as a cart would, reaches the open page over its WebSocket
             response = httpx.post(
                 f"{base}/v1/venues/{venue['id']}/fixes/pd", json=_pd_body(room_c, device), headers=keys.device
@@ -107,6 +116,18 @@ def test_the_dashboard_shows_the_venue_and_a_device_streamed_in(
             )
             assert page.inner_text("#route").startswith("route")
             assert keys.viewer["X-API-Key"] not in page.url
+            # a device names itself: an id that is markup is shown as text and never runs
+            hostile = '<img src=x onerror="window.__pwned=1">'
+            response = httpx.post(
+                f"{base}/v1/venues/{venue['id']}/fixes/pd",
+                json=_pd_body(room_c, hostile),
+                headers=keys.device,
+            )
+            assert response.status_code == 200, response.text
+            page.locator("#devices tbody tr", has_text=hostile).wait_for(timeout=WAIT_MS)
+            page.wait_for_timeout(300)
+            assert page.evaluate("() => window.__pwned") is None
+            assert page.locator("#devices tbody img").count() == 0
         finally:
             browser.close()
     assert not errors, errors

@@ -113,6 +113,18 @@ def test_websocket_keys_come_from_headers_or_the_first_message(
         with pytest.raises(WebSocketDisconnect) as closed:
             ws.receive_json()
         assert closed.value.code == 4401
+    # bytes where JSON text belongs: as the first message, the 4401 close with its hint; later, an error
+    # reply on a socket that stays open (they once raised inside the handler)
+    with client.websocket_connect("/v1/ws") as ws:
+        ws.send_bytes(b"\x00\xff")
+        with pytest.raises(WebSocketDisconnect) as closed:
+            ws.receive_json()
+        assert closed.value.code == 4401
+    with client.websocket_connect("/v1/ws", headers=keys.viewer) as ws:
+        ws.send_bytes(b"\x00\xff")
+        assert ws.receive_json() == {"event": "error", "detail": "messages must be JSON objects (text)"}
+        ws.send_json({"event": "subscribe", "topic": "location_updates", "params": {"venue_id": 1}})
+        assert ws.receive_json()["event"] == "subscribed"
     # a viewer may watch but not stream measurements
     with client.websocket_connect(
         f"/v1/venues/{room_c['venue']['id']}/stream?device_id=x", headers=keys.viewer

@@ -22,5 +22,5 @@ def test_stream_bench_smoke(tmp_path: Path) -> None:
         # every fix was answered and reached the healthy dashboard (3 devices × 5 Hz × 1 s, one in flight each)
         assert load["fixes"] == load["sent"] >= 10, load
         assert load["updates_per_dashboard"]["median"] >= load["fixes"] and load["drops"] == 0
-        assert load["server_cpu_ms_per_fix"] > 0 and load["stalled_watcher_drops"] is not None
+        assert load["server_cpu_ms_per_fix"] > 0 and load["stalled_watcher_drops"] >= 0
     assert data["tracking"]["epochs"] == 300 and data["tracking"]["raw_error_m"]["n"] > 0

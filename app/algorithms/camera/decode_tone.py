@@ -37,8 +37,8 @@ model — below ``FEW_PERIODS`` periods also from ±0.15 and ±0.3 periods aroun
 pre-model's optimum can then sit outside the full model's basin.
 
 Folded responses. A non-monotone H (rising then falling) lets a sub-harmonic template reproduce the
-stripes. A fit whose quadratic (pre-model) response at its (f, φ, T_exp) folds back over the template's
-range in more than ``MAX_FOLDED`` of the rows (amplitude-weighted) is non-physical: a folded pre-fit is
+stripes. A fit whose quadratic (pre-model) response at its (f, φ, T_exp) folds back over the values the
+template takes (its quantiles) in more than ``MAX_FOLDED`` of the rows (amplitude-weighted) is non-physical: a folded pre-fit is
 replaced by its half-period twin, a folded fit is never chosen, and if one fits about as well as the best
 physical fit the lamp is rejected (the stripes are too smooth to tell the frequency).
 
@@ -378,7 +378,9 @@ class _Model:
         """
         cm = self._coef_matrix(coef)
         # H_r(v) = Σ_m v^m c_m(r) at the 9 quantiles of the template values v (clipped to [0, 1])
-        quantiles = np.quantile(np.clip(g, 0.0, 1.0), np.linspace(0.0, 1.0, 9))
+        # inverted_cdf: each level is a value some bin takes (an interpolated quantile of a two-level template
+        # would fall between its levels, where no row constrains H)
+        quantiles = np.quantile(np.clip(g, 0.0, 1.0), np.linspace(0.0, 1.0, 9), method="inverted_cdf")
         levels = np.vander(quantiles, len(self.spec), increasing=True) @ cm.T
         top, bottom = levels.max(axis=0), levels.min(axis=0)
         amp = np.maximum(top - bottom, 1e-300)

@@ -93,6 +93,10 @@ class TrackerParams:
             raise ValueError("gate_p_value must be in (0, 1)")
         if not self.max_gap_s > 0:
             raise ValueError("max_gap_s must be > 0")
+        if self.velocity_time_constant_s is not None and not self.velocity_time_constant_s > 0:
+            raise ValueError("velocity_time_constant_s must be > 0 (or None for a constant velocity)")
+        if not self.max_fix_radius_m > 0:
+            raise ValueError("max_fix_radius_m must be > 0")
 
     @property
     def gate_d2(self) -> float:
@@ -164,8 +168,13 @@ def _transition(dt: float, q: float, tau_s: float | None = None) -> tuple[FloatA
     f[0, 2] = f[1, 3] = tau_s * one_minus_a
     f[2, 2] = f[3, 3] = a
     var_v = 0.5 * q * tau_s
-    # 2x − 3 + 4a − a² cancels to (2/3)x³ for small x: its series there (next term −x⁶/12, relative 1e-8 at 0.01)
-    g = (2.0 * x - 3.0 + 4.0 * a - a * a) if x > 0.01 else x**3 * (2.0 / 3.0 - x / 2.0 + 7.0 * x * x / 30.0)
+    # 2x − 3 + 4a − a² cancels to (2/3)x³ for small x: its series there, (2/3)x³ − x⁴/2 + 7x⁵/30 − x⁶/12 (the
+    # next term, 31x⁷/1260, is 4e-10 of the sum at the switch x = 0.01)
+    g = (
+        (2.0 * x - 3.0 + 4.0 * a - a * a)
+        if x > 0.01
+        else x**3 * (2.0 / 3.0 - x / 2.0 + 7.0 * x * x / 30.0 - x**3 / 12.0)
+    )
     q11 = var_v * tau_s * tau_s * g
     q12 = var_v * tau_s * one_minus_a**2
     q22 = var_v * -math.expm1(-2.0 * x)
@@ -290,11 +299,18 @@ def step(
     candidate (ambiguous no-fixes carry none; the caller states one, e.g. from the pipeline's accuracy).
     """
     have_fix = position_m is not None and covariance_m2 is not None
-    if have_fix and horizontal_radius_95_m(covariance_m2) > params.max_fix_radius_m:  # type: ignore[arg-type]
-        # a fix this vague says nothing a track can use (a solver's near-singular covariance, σ of 10⁵ m
-        # along a line of LEDs, once started a track whose state then ran off by kilometres): a no-fix here
-        have_fix = False
-        position_m = covariance_m2 = None
+    vague_note = None
+    if have_fix:
+        _check_fix(position_m, covariance_m2)  # type: ignore[arg-type]  # malformed input: ValueError first
+        radius_m = horizontal_radius_95_m(covariance_m2)  # type: ignore[arg-type]
+        if radius_m > params.max_fix_radius_m:
+            # a fix this vague says nothing a track can use (a solver's near-singular covariance, σ of 10⁵ m
+            # along a line of LEDs, once started a track whose state then ran off by kilometres): a no-fix here
+            have_fix = False
+            position_m = covariance_m2 = None
+            vague_note = (
+                f"fix too vague to use (95 % radius {radius_m:.3g} m > {params.max_fix_radius_m:g} m)"
+            )
     stale = state is not None and (
         float(t_s) - state.last_fix_t_s > params.max_gap_s
         or (
@@ -330,7 +346,7 @@ def step(
         return StepResult(
             predicted, False, None, f"{len(inside)} of {len(scored)} candidates inside the gate"
         )
-    return StepResult(predicted, False, None, None)
+    return StepResult(predicted, False, None, vague_note)
 
 
 @dataclass(frozen=True)

@@ -61,6 +61,8 @@ SSE_HEARTBEAT_S = 15.0
 AUTH_TIMEOUT_S = 10.0
 #: at most this many location updates in one watcher message (the ones queued by the time it is sent)
 WATCH_BATCH = 100
+#: messages waiting to be sent to one watcher (beyond its subscriptions' queues of DEFAULT_QUEUE_SIZE updates)
+WATCH_OUTBOX = 4
 
 
 def _location_filter(device_id: str | None, bbox: list[float] | None) -> Any:
@@ -176,6 +178,25 @@ def smooth_track(request: Request, venue_id: DbId, body: TrackRequest, _key: Dev
     return TrackResponse.from_points(venue_id, smoothed)
 
 
+def _finite(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None (JSON has no NaN; browsers reject it)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def _json_text(value: Any) -> str:
+    """Strict JSON of a location update (the fix half is pydantic's, which writes null for NaN too)."""
+    try:
+        return json.dumps(value, allow_nan=False)
+    except ValueError:
+        return json.dumps(_finite(value), allow_nan=False)
+
+
 async def _authenticate(websocket: WebSocket, role: str, venue_id: int | None = None) -> KeyGrant | None:
     """The key's grant (an open grant with auth off) from the headers, else from the first message.
 
@@ -193,7 +214,7 @@ async def _authenticate(websocket: WebSocket, role: str, venue_id: int | None = 
             return (
                 None  # the client left before authenticating (a dashboard switching venues): nothing to close
             )
-        except (TimeoutError, ValueError):
+        except (TimeoutError, ValueError, KeyError):  # KeyError: a binary message, where JSON text belongs
             await websocket.close(
                 code=4401, reason='authenticate: send {"event": "auth", "api_key": …} first'
             )
@@ -219,7 +240,9 @@ async def watch(websocket: WebSocket) -> None:
     broker: Broker = websocket.app.state.broker
     subscriptions: dict[int, Subscription] = {}
     ids = itertools.count(1)
-    outbox: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=1024)
+    # a few messages only: a watcher that stops reading makes the pumps wait here, so its updates back up in
+    # the subscriptions' bounded queues, which drop the oldest (a deep outbox of batches would hold minutes)
+    outbox: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=WATCH_OUTBOX)
 
     async def pump(sid: int, subscription: Subscription) -> None:
         while True:
@@ -239,8 +262,8 @@ async def watch(websocket: WebSocket) -> None:
         while True:
             try:
                 request = await websocket.receive_json()
-            except ValueError:
-                await outbox.put({"event": "error", "detail": "messages must be JSON objects"})
+            except (ValueError, KeyError):  # KeyError: starlette's receive_json on a binary message
+                await outbox.put({"event": "error", "detail": "messages must be JSON objects (text)"})
                 continue
             event = request.get("event") if isinstance(request, dict) else None
             if event == "subscribe" and request.get("topic") == "location_updates":
@@ -318,7 +341,7 @@ async def device_stream(
             # the reply is encoded in the worker thread, the fix by pydantic's own JSON encoder: a dict dump
             # plus json.dumps cost 0.25 ms of a streamed fix's ~2 ms, this a fifth of that
             fix_json = FixRead.from_fix(fix).model_dump_json()
-            return f'{{"type":"fix","seq":{seq},"fix":{fix_json},"location":{json.dumps(location)}}}'
+            return f'{{"type":"fix","seq":{seq},"fix":{fix_json},"location":{_json_text(location)}}}'
 
         try:
             reply = await anyio.to_thread.run_sync(run, seq, limiter=app.state.stream_solves)

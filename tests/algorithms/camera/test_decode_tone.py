@@ -303,3 +303,23 @@ def test_sharp_clipped_stripes_decode_with_an_edge_resolution_sigma() -> None:
         results.append((decode(lamp_blob(lamp, rng), lamp, tones), f))
     assert all(r.value == f for r, f in results), [(r.reason, f) for r, f in results if r.value != f]
     assert all(abs(r.frequency_hz - f) <= 3.0 * r.frequency_sigma_hz for r, f in results)
+
+
+def test_sharp_stripes_with_two_to_three_periods_decode() -> None:
+    # the realistic tone hall's misses at short exposures: 1 kHz lamps of 2.5–2.9 periods at 30–50 µs (0.03–
+    # 0.05 period) whose fits sat within 1 Hz of the tone but were refused — "degenerate fit" while the
+    # edge-resolution σ needed 6 edges (now 4), and "no monotone response" while the fold test read the
+    # response between the sharp template's two levels, where no row constrains it (now at its quantiles).
+    # Measured 12/12 identified within 3σ on this seed; each half of the change alone leaves some refused
+    rng = np.random.default_rng(78)
+    tones = [1000, 2000, 3000, 4000, 5000]
+    results = []
+    for k in range(12):
+        f = float(tones[k % 3])
+        row = rng.uniform(12e-6, 25e-6)
+        periods = rng.uniform(2.2, 3.0)
+        lamp = Lamp(f, row, rng.uniform(0.03, 0.06) / f, periods / (f * row), rng.uniform(600, 900),
+                    rng.uniform(0.02, 0.1), rng.uniform(1.0, 2.5), 1.0, 5, 1.0, 4, 1.5, rng.uniform(0, 1 / f))  # fmt: skip
+        results.append((decode(lamp_blob(lamp, rng), lamp, tones), f))
+    assert all(r.value == f for r, f in results), [(r.reason, f) for r, f in results if r.value != f]
+    assert all(abs(r.frequency_hz - f) <= 3.0 * r.frequency_sigma_hz for r, f in results)

@@ -99,8 +99,9 @@ def test_reported_95_percent_radius_covers_the_true_error(min_leds: int, exact: 
     ratio, err_m, heading_z, error_and_bound = _trials(np.random.default_rng(seed), min_leds, exact)
     # √tr Σ is the fix's crlb_m (app.algorithms.camera.pipeline): the RMS 3-D error over the RMS bound
     # measured 0.70 (1 LED: the stated 5 % size σ exceeds this test's ≈ 3 % size error), 0.99 (2), 1.06
-    # (≥ 3) on these seeds. Over 200 frames the RMS of a 3-D Gaussian error has a ≈ 3 % sampling σ, so
-    # [0.85, 1.2] is ≈ 5 σ wide; below 0.85 the bound would be loose, above 1.2 the solver inefficient
+    # (≥ 3) on these seeds; over seeds 0–7 it spanned 0.955–1.083 (2 LEDs) and 0.97–1.06 (≥ 3), a spread
+    # of ≈ 4.5 %, so [0.85, 1.2] is ≈ 3 σ wide. Above 1.2 the stated covariance is too optimistic (or the
+    # solver inefficient); below 0.85 it is loose
     efficiency = math.sqrt(np.mean(error_and_bound[:, 0] ** 2) / np.mean(error_and_bound[:, 1] ** 2))
     assert efficiency <= 1.2, f"RMS 3-D error {efficiency:.2f}× the RMS Cramér–Rao bound"
     if min_leds >= 2:

@@ -145,3 +145,26 @@ def test_a_damped_velocity_bridges_a_long_gap_with_a_bounded_move():
     white = predict(state, 31.0, TrackerParams(velocity_time_constant_s=None))
     long_tau = predict(state, 31.0, TrackerParams(velocity_time_constant_s=1e9))
     assert np.allclose(white.s, long_tau.s, atol=1e-6) and np.allclose(white.P, long_tau.P, rtol=1e-5)
+
+
+@pytest.mark.parametrize("dt_s", [0.001, 0.0199, 0.0201, 0.2, 1.0, 30.0])
+def test_the_damped_transition_matches_van_loans_matrix_exponential(dt_s: float):
+    # Van Loan (1978): for ẋ = A x + w, E[w wᵀ] = Q_c δ, expm([[−A, Q_c], [0, Aᵀ]]·Δt) = [[·, G₁₂], [0, G₂₂]]
+    # gives F = G₂₂ᵀ and Q = F G₁₂. Per axis x = (position, velocity), A = [[0, 1], [0, −1/τ]], Q_c = diag(0, q).
+    # Δt on both sides of the closed form's switch to its series (x = Δt/τ = 0.01 at τ = 2 s)
+    from scipy.linalg import expm
+
+    from app.algorithms.tracking.kalman import _transition
+
+    tau, q = 2.0, 0.04
+    A = np.array([[0.0, 1.0], [0.0, -1.0 / tau]])
+    M = np.zeros((4, 4))
+    M[:2, :2], M[:2, 2:], M[2:, 2:] = -A, np.diag([0.0, q]), A.T
+    G = expm(M * dt_s)
+    F_ref = G[2:, 2:].T
+    Q_ref = F_ref @ G[:2, 2:]
+    F, Q = _transition(dt_s, q, tau)
+    axis = [0, 2]  # x and vₓ of the (x, y, vₓ, v_y) state
+    assert np.allclose(F[np.ix_(axis, axis)], F_ref, rtol=1e-9, atol=1e-15)
+    # relative to each entry: Q_xx is ~Δt³ small at the shortest step
+    assert np.allclose(Q[np.ix_(axis, axis)], Q_ref, rtol=1e-6, atol=0.0), (Q[np.ix_(axis, axis)], Q_ref)
