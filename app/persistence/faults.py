@@ -93,5 +93,20 @@ def classify_database_error(error: BaseException) -> DatabaseFault | None:
     return None
 
 
+#: what an integrity error says: a unique key taken, a foreign key to nothing, or another constraint
+ConstraintKind = Literal["unique", "foreign_key", "other"]
+
+
+def constraint_kind(error: exc.IntegrityError) -> ConstraintKind:
+    """Which kind of constraint a database refused (SQLite's extended error name, PostgreSQL's SQLSTATE)."""
+    original = error.orig
+    code = getattr(original, "sqlite_errorname", None) or getattr(original, "sqlstate", None) or ""
+    if code in ("SQLITE_CONSTRAINT_UNIQUE", "SQLITE_CONSTRAINT_PRIMARYKEY", "23505"):
+        return "unique"
+    if code in ("SQLITE_CONSTRAINT_FOREIGNKEY", "23503"):
+        return "foreign_key"
+    return "other"
+
+
 def _is_psycopg_error(error: BaseException | None) -> bool:
     return error is not None and type(error).__module__.split(".")[0] == "psycopg"

@@ -16,6 +16,7 @@ from sqlalchemy.orm.exc import StaleDataError
 
 from app.errors import Conflict, NotFound
 from app.persistence.base import Base
+from app.persistence.faults import constraint_kind
 from app.persistence.queries import not_found
 
 R = TypeVar("R")
@@ -28,12 +29,21 @@ def ensure_name_free(session: Session, model: type, name: str, what: str) -> Non
 
 
 def commit_named(session: Session, what: str, name: str) -> None:
-    """Commit; a unique-name race lost to a concurrent writer becomes the same 409, nothing half-stored."""
+    """Commit; a unique-name race lost to a concurrent writer becomes the same 409, nothing half-stored.
+
+    A reference to a record deleted meanwhile is a 409 saying so; any other refused constraint (a NOT NULL
+    or CHECK the service should have caught) is a bug and propagates, instead of passing for a name clash.
+    """
     try:
         session.commit()
     except IntegrityError as error:
         session.rollback()
-        raise Conflict(f"a {what} named {name!r} already exists") from error
+        kind = constraint_kind(error)
+        if kind == "unique":
+            raise Conflict(f"a {what} named {name!r} already exists") from error
+        if kind == "foreign_key":
+            raise Conflict(f"the {what} {name!r} refers to a record that was deleted meanwhile") from error
+        raise
 
 
 def create_named(
