@@ -38,6 +38,7 @@ from app.algorithms.photodiode.pipeline import run_pd_solver
 from app.algorithms.tracking.kalman import track
 from app.bench import pd_realistic
 from app.bench.report import finish_run, fmt, machine_facts, summarize, table
+from app.services.broker import LOCAL_REDIS_URL, redis_answers
 from app.simulation import photodiode as pd_sim
 
 
@@ -92,10 +93,6 @@ def _measurement_bodies(leds: list[dict[str, Any]], rng: np.random.Generator, n:
     ]
 
 
-#: the Redis the two-worker row shares (this machine kind runs one; the row is left out when it does not answer)
-REDIS_URL = "redis://127.0.0.1:6379/0"
-
-
 @dataclass(frozen=True)
 class _LoadFixtures:
     database_url: str
@@ -103,14 +100,6 @@ class _LoadFixtures:
     leds: list[dict[str, Any]]
     device_key: str
     viewer_key: str
-
-
-def _redis_answers() -> bool:
-    try:
-        with socket.create_connection(("127.0.0.1", 6379), timeout=0.5):
-            return True
-    except OSError:
-        return False
 
 
 def _load_fixtures(workdir: Path) -> _LoadFixtures:
@@ -162,9 +151,10 @@ def bench_load(config: StreamBenchConfig, workdir: Path) -> dict[str, Any]:
     embedded broker, and two workers sharing Redis when it answers."""
     fixtures = _load_fixtures(workdir)
     rows = [_load_row(config, fixtures, workdir, workers=1, broker_url="memory://")]
-    redis = _redis_answers()
+    # the two-worker row shares this machine kind's Redis; it is left out when none answers
+    redis = redis_answers(LOCAL_REDIS_URL)
     if redis:
-        rows.append(_load_row(config, fixtures, workdir, workers=2, broker_url=REDIS_URL))
+        rows.append(_load_row(config, fixtures, workdir, workers=2, broker_url=LOCAL_REDIS_URL))
     return {"rows": rows, "redis_answered": redis}
 
 

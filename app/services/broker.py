@@ -22,7 +22,9 @@ import collections
 import contextlib
 import json
 import logging
+import socket
 import threading
+import urllib.parse
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -279,6 +281,22 @@ class RedisBroker(Broker):
             device = str(message.get("provider_id") or "")
             out[device].append(message)
         return {d: h[-HISTORY_PER_DEVICE:] for d, h in out.items()}
+
+
+#: the Redis this machine kind runs beside the service (tests and benchmarks use it when it answers)
+LOCAL_REDIS_URL = "redis://127.0.0.1:6379/0"
+
+
+def redis_answers(url: str = LOCAL_REDIS_URL, timeout_s: float = 0.5) -> bool:
+    """Whether a TCP connection to the host and port of a ``redis://`` URL opens within ``timeout_s``."""
+    parsed = urllib.parse.urlsplit(url)
+    try:
+        with socket.create_connection(
+            (parsed.hostname or "127.0.0.1", parsed.port or 6379), timeout=timeout_s
+        ):
+            return True
+    except OSError:
+        return False
 
 
 def make_broker(url: str) -> Broker:

@@ -33,27 +33,31 @@ def venue(client: TestClient, keys: Keys) -> dict[str, Any]:
     return venue
 
 
-@pytest.fixture
-def room(client: TestClient, keys: Keys, database: Any) -> dict[str, Any]:
-    """The demo's Paper A room and a 1080p front-camera profile (tests/helpers/camera_api.py)."""
+def _demo_venue(
+    client: TestClient, keys: Keys, database: Any, name: str
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Load the demo venues into the test database; the named one and its LEDs, as the API lists them."""
     with session_scope(make_session_factory(database.engine)) as session:
         load_demo(session, make_keys=False)
     venues = client.get("/v1/venues", headers=keys.viewer).json()["items"]
-    venue = next(v for v in venues if v["name"] == "Paper A room")
+    venue = next(v for v in venues if v["name"] == name)
+    leds = client.get(f"/v1/venues/{venue['id']}/leds", headers=keys.viewer).json()["leds"]
+    return venue, leds
+
+
+@pytest.fixture
+def room(client: TestClient, keys: Keys, database: Any) -> dict[str, Any]:
+    """The demo's Paper A room and a 1080p front-camera profile (tests/helpers/camera_api.py)."""
+    venue, leds = _demo_venue(client, keys, database, "Paper A room")
     profile = client.post("/v1/camera-profiles", json=profile_body(), headers=keys.admin)
     assert profile.status_code == 201, profile.text
-    leds = client.get(f"/v1/venues/{venue['id']}/leds", headers=keys.viewer).json()["leds"]
     return {"venue": venue, "profile": profile.json(), "leds": {l["beacon"]["value"]: l for l in leds}}
 
 
 @pytest.fixture
 def room_c(client: TestClient, keys: Keys, database: Any) -> dict[str, Any]:
     """The demo's Paper C room: its venue and its LEDs, in the order of ``paper_c_leds()``."""
-    with session_scope(make_session_factory(database.engine)) as session:
-        load_demo(session, make_keys=False)
-    venues = client.get("/v1/venues", headers=keys.viewer).json()["items"]
-    venue = next(v for v in venues if v["name"] == "Paper C room")
-    leds = client.get(f"/v1/venues/{venue['id']}/leds", headers=keys.viewer).json()["leds"]
+    venue, leds = _demo_venue(client, keys, database, "Paper C room")
     # the demo map lists the corners in the order of paper_c_leds(): (0,0), (3,0), (3,3), (0,3)
     assert [(l["x_m"], l["y_m"]) for l in leds] == [(0, 0), (3, 0), (3, 3), (0, 3)]
     return {"venue": venue, "leds": leds}

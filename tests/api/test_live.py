@@ -4,7 +4,6 @@ and the Redis broker shared by two app instances (simulate → fix → watch →
 from __future__ import annotations
 
 import json
-import socket
 import threading
 import time
 
@@ -16,6 +15,7 @@ from starlette.websockets import WebSocketDisconnect
 from app.config import Settings
 from app.main import create_app
 from app.persistence.session import make_session_factory, session_scope
+from app.services.broker import LOCAL_REDIS_URL, redis_answers
 from app.services.demo import load_demo
 from app.simulation.photodiode import paper_c_leds, paper_c_receiver, robot_trajectory, simulate_powers
 from tests.helpers.database import Database, Keys
@@ -190,23 +190,15 @@ def test_server_sent_events_carry_the_same_updates(client: TestClient, keys: Key
     assert bad.status_code == 422
 
 
-def _redis_answers() -> bool:
-    try:
-        with socket.create_connection(("127.0.0.1", 6379), timeout=0.5):
-            return True
-    except OSError:
-        return False
-
-
 @pytest.mark.skipif(
-    not _redis_answers(), reason="no Redis on 127.0.0.1:6379 (the embedded broker is tested above)"
+    not redis_answers(), reason="no Redis on 127.0.0.1:6379 (the embedded broker is tested above)"
 )
 def test_two_app_instances_share_updates_through_redis(
     settings: Settings, keys: Keys, database: Database
 ) -> None:
     # two workers with one database and one Redis: a watcher connected to A sees a fix posted to B, and
     # B's GET /devices lists a device that only A's stream reported (the shared Redis stream)
-    shared = settings.model_copy(update={"broker_url": "redis://127.0.0.1:6379/0"})
+    shared = settings.model_copy(update={"broker_url": LOCAL_REDIS_URL})
     with session_scope(make_session_factory(database.engine)) as session:
         load_demo(session, make_keys=False)
     with TestClient(create_app(shared)) as a, TestClient(create_app(shared)) as b:

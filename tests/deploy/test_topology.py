@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -34,31 +33,19 @@ from websockets.sync.client import connect
 
 from app.persistence.session import make_engine, make_session_factory, session_scope
 from app.services import api_keys
+from app.services.broker import LOCAL_REDIS_URL, redis_answers
 from app.services.demo import load_demo
 from app.simulation.photodiode import paper_c_leds, paper_c_receiver, simulate_powers
 from tests.helpers.backends import POSTGRES_URL, postgres_schema
+from tests.helpers.live_server import free_port
 
-REDIS_URL = "redis://127.0.0.1:6379/0"
-
-
-def _answers(host: str, port: int) -> bool:
-    try:
-        with socket.create_connection((host, port), timeout=0.5):
-            return True
-    except OSError:
-        return False
+REDIS_URL = LOCAL_REDIS_URL
 
 
 pytestmark = pytest.mark.skipif(
-    not (POSTGRES_URL and _answers("127.0.0.1", 6379)),
+    not (POSTGRES_URL and redis_answers(REDIS_URL)),
     reason="needs PostgreSQL (VLP_TEST_POSTGRES_URL) and Redis on 127.0.0.1:6379",
 )
-
-
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 def _vlp(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
@@ -84,7 +71,7 @@ class Server:
 
 
 def _start(database_url: str, workers: int, log: Path) -> Server:
-    port = _free_port()
+    port = free_port()
     env = {**os.environ, "VLP_DATABASE_URL": database_url, "VLP_BROKER_URL": REDIS_URL,
            "VLP_LOG_LEVEL": "WARNING", "VLP_API_KEY_CACHE_TTL_S": "300",
            "VLP_VENUE_CACHE_CHECK_S": "300"}  # fmt: skip
